@@ -1,0 +1,5 @@
+import sys
+
+from seethrough.cli import main
+
+sys.exit(main())
