@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import shutil
+import importlib.util
 import subprocess
 import sys
 
@@ -12,11 +12,10 @@ from tests.conftest import REPO
 
 
 def test_ruff_clean() -> None:
-    ruff = shutil.which("ruff")
-    if ruff is None:
+    if importlib.util.find_spec("ruff") is None:
         pytest.skip("ruff is not installed (pip install '.[test]')")
     result = subprocess.run(
-        [ruff, "check", "seethrough", "formulations", "experiments", "tests"],
+        [sys.executable, "-m", "ruff", "check", "seethrough", "formulations", "experiments", "tests"],
         cwd=REPO,
         capture_output=True,
         text=True,
