@@ -16,7 +16,8 @@ from pathlib import Path
 
 def _refuse_existing(target: Path, force: bool) -> None:
     if target.exists() and not force:
-        msg = f"{target} already exists; pass force=True (--force on the command line) to replace it"
+        msg = (f"{target} already exists; pass force=True (--force on the command line) "
+               "to replace it")
         raise FileExistsError(msg)
 
 

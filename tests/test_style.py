@@ -15,7 +15,8 @@ def test_ruff_clean() -> None:
     if importlib.util.find_spec("ruff") is None:
         pytest.skip("ruff is not installed (pip install '.[test]')")
     result = subprocess.run(
-        [sys.executable, "-m", "ruff", "check", "seethrough", "formulations", "experiments", "tests"],
+        [sys.executable, "-m", "ruff", "check", "seethrough", "formulations", "experiments",
+         "tests"],
         cwd=REPO,
         capture_output=True,
         text=True,
