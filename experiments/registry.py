@@ -106,7 +106,7 @@ def names() -> list[str]:
 
 
 # Modules that define the built-in experiments; each calls `register` at import.
-BUILTIN_MODULES: tuple[str, ...] = ("experiments.calibration",)
+BUILTIN_MODULES: tuple[str, ...] = ("experiments.calibration", "experiments.adaptive")
 
 
 def _load_builtin() -> None:
