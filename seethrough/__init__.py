@@ -17,6 +17,10 @@ Wireless Channel Measurements".  Sub-modules, one concept each:
 ``pipeline``      Algorithms 1 and 2 end to end
 ``planning``      adaptive choice of the next TX/RX pair (Sec. VII)
 ``slam``          Rao-Blackwellised particle-filter grid SLAM
+``odometry``      odometry motion model and drifting simulated odometry
+``bags``          ROS 1 / ROS 2 bags (LaserScan, Odometry, RSSI) via rosbags
+``zeta``          correlation length ζ̂ from sample maps (Eq. 12)
+``scenario``      scenario files for ``seethrough map``
 """
 
 from __future__ import annotations
@@ -43,11 +47,17 @@ _LAZY = {
     "write_ros_map": "seethrough.rosmap",
     "read_measurements": "seethrough.measurements",
     "write_measurements": "seethrough.measurements",
+    "builtin_map": "seethrough.maps",
+    "load_map": "seethrough.maps",
+    "simulate_rssi": "seethrough.channel",
+    "run_scenario": "seethrough.pipeline",
+    "load_scenario": "seethrough.scenario",
+    "estimate_zeta": "seethrough.zeta",
 }
 _SUBMODULES = {
     "channel", "sampling", "maps", "measurements", "operators", "solvers", "laser",
     "rosmap", "pipeline", "planning", "slam", "rays", "grid", "solution", "cli", "zeta",
-    "bags", "plotting", "scenario",
+    "bags", "plotting", "scenario", "odometry", "correlation", "defaults", "outputs",
 }
 
 
