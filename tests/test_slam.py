@@ -299,3 +299,45 @@ def test_run_slam_rejects_bad_input() -> None:
         run_slam([scan, "scan"], np.zeros((2, 3)), grid)
     with pytest.raises(ValueError, match="config.resample_threshold"):
         SlamConfig(resample_threshold=1.5)
+
+
+def test_slam_outside_a_structure_is_no_worse_than_dead_reckoning() -> None:
+    # The demo's shape (seethrough demo --slam): the fig13 structure on 48 x 48 cells of
+    # 0.1 m, the robot 0.15 m outside the grid along two of its sides (one corner), the
+    # laser kept within ±60°, odometry with the default noise.  The scans see one wall at
+    # a grazing angle, which does not pin the pose along the wall; the map is padded to
+    # hold the route as the pipeline does.  Reference: dead reckoning of the same
+    # odometry and the known-pose map of the same scans.
+    from seethrough.laser import perimeter_waypoints
+    from seethrough.maps import builtin_map
+
+    grid = Grid((48, 48), 0.1)
+    truth = builtin_map("fig13", shape=(48, 48))
+    poses = poses_along(perimeter_waypoints(grid, margin=0.15, start="lower-right")[:3],
+                        step=0.2)
+    big = Grid((78, 78), 0.1, origin=(-1.5, -1.5))
+    noise = OdometryNoise()
+    rmse = lambda p: np.sqrt(np.mean(np.sum((p[:, :2] - poses[:, :2]) ** 2, axis=1)))  # noqa: E731
+    err_slam, err_odo, acc_slam, acc_known = [], [], [], []
+    for seed in range(6):
+        scans, odometry = simulate_run(truth, grid, poses, scanner=Scanner(keep_deg=60.0),
+                                       noise=noise, seed=seed)
+        dead = integrate_odometry(motion_increments(odometry), start=poses[0])
+        result = run_slam(scans, odometry, big, n_particles=8, seed=100 + seed,
+                          config=SlamConfig(motion=noise), start=poses[0])
+        known = occupancy_grid(big, scans, poses)
+        free, occupied, _ = partition(known)
+        cells = free | occupied
+        big_truth = np.zeros(big.shape, dtype=np.uint8)
+        big_truth[15:63, 15:63] = truth
+        err_slam.append(rmse(result.poses))
+        err_odo.append(rmse(dead))
+        acc_slam.append(_labelled_correct(result.psi, big_truth, cells))
+        acc_known.append(_labelled_correct(known, big_truth, cells))
+    # Averaged over seeds: single runs of this exploration (each wall is new to the map,
+    # no loop to close) scatter by tens of centimetres either way.  Before the matcher
+    # kept the motion prior and rejected far matches, SLAM was about 4x worse than dead
+    # reckoning here (it slid along the wall and rotated new walls onto mapped ones).
+    assert np.mean(err_slam) <= np.mean(err_odo), (err_slam, err_odo)
+    # The SLAM map labels the known-pose map's cells within 3 points of its accuracy.
+    assert np.mean(acc_slam) >= np.mean(acc_known) - 0.03, (acc_slam, acc_known)

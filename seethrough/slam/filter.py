@@ -113,6 +113,12 @@ class SlamConfig:
     min_match : float, default 0.3
         Fraction of beams that must end within 2 σ_hit of an obstacle of the
         particle's map for the scan match to be trusted.
+    max_mahalanobis : float, default 4.0
+        The match is trusted only within this Mahalanobis distance of the
+        motion model's mean (gmapping falls back to odometry when matching
+        fails).  A match far outside the odometry's uncertainty is an alias:
+        after a turn a ±60° laser sees a wall the map does not hold yet, and
+        rotating it onto the wall already mapped fits ``min_match`` of the beams.
     resample_threshold : float, default 0.5
         Resample when L_eff < resample_threshold · L (L_th of Sec. III).
     window : int, default 1
@@ -149,6 +155,7 @@ class SlamConfig:
     kernel_points: int = 3
     proposal_floor: tuple[float, float, float] | None = None
     min_match: float = 0.3
+    max_mahalanobis: float = 4.0
     resample_threshold: float = 0.5
     window: int = 1
     coarse: bool = True
@@ -180,6 +187,8 @@ class SlamConfig:
             if floor.min() <= 0:
                 fail("config.proposal_floor", "three positive standard deviations", floor)
         check_scalar("config.min_match", self.min_match, low=0.0, high=1.0)
+        check_scalar("config.max_mahalanobis", self.max_mahalanobis, low=0.0,
+                     low_inclusive=False)
         check_scalar("config.resample_threshold", self.resample_threshold, low=0.0, high=1.0)
         check_scalar("config.window", self.window, low=0, integer=True)
         check_scalar("config.search_sigmas", self.search_sigmas, low=0.0)
@@ -342,6 +351,13 @@ def _gaussian_log_pdf(x: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.nd
     return -0.5 * (np.sum(z**2, axis=-1) + log_det[:, None] + 3.0 * np.log(2.0 * np.pi))
 
 
+def _mahalanobis2(q: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Squared Mahalanobis distances of poses q (N, 3) from N(mean, cov); angle wrapped."""
+    d = q - mean
+    d[:, 2] = wrap_angle(d[:, 2])
+    return np.einsum("ni,ni->n", d, np.linalg.solve(cov, d[..., None])[..., 0])
+
+
 def _moments_from_kernel(
     log_target: np.ndarray, offsets: np.ndarray, floor_var: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -436,21 +452,33 @@ def _propose(
             starts = guess[:, None, :]
         k = starts.shape[1]
         rows = np.repeat(which, k)
-        climbed, value = hill_climb(
-            lambda r, c: field.score(rows[r], c, dirs, ranges)[0], starts.reshape(-1, 3),
+        pair = np.repeat(np.arange(slots.size), k)
+        # The climbs maximise score + motion log prior (the proposal's target): along a
+        # direction the scan does not constrain (a wall seen at a grazing angle, the
+        # only thing a ±60° laser sees outside a structure) the pose stays where
+        # odometry puts it instead of sliding on the scan's noise.
+        climbed, _ = hill_climb(
+            lambda r, c: field.score(rows[r], c, dirs, ranges)[0]
+            + cfg.gain * _gaussian_log_pdf(c, mean_m[pair[r]], cov_m[pair[r]]),
+            starts.reshape(-1, 3),
             step_xy=prm.step_xy, step_theta=cfg.step_theta, halvings=cfg.halvings,
             max_iterations=cfg.max_iterations,
         )
         climbed = climbed.reshape(-1, k, 3)
-        value = value.reshape(-1, k) + cfg.gain * _gaussian_log_pdf(climbed, mean_m, cov_m)
+        value = (field.score(which, climbed, dirs, ranges)[0]
+                 + cfg.gain * _gaussian_log_pdf(climbed, mean_m, cov_m))
         guess = climbed[np.arange(climbed.shape[0]), np.argmax(value, axis=1)]
     best, _ = hill_climb(
-        lambda r, c: surface.score(slots[r], c, dirs, ranges, normals)[0], guess,
+        lambda r, c: surface.score(slots[r], c, dirs, ranges, normals)[0]
+        + cfg.gain * _gaussian_log_pdf(c, mean_m[r], cov_m[r]),
+        guess,
         step_xy=0.5 * prm.step_xy, step_theta=0.25 * cfg.step_theta,
         halvings=cfg.halvings, max_iterations=cfg.max_iterations,
     )
     frac = surface.score(slots, best[:, None, :], dirs, ranges, normals)[1][:, 0]
-    trusted = frac >= cfg.min_match
+    trusted = (frac >= cfg.min_match) & (
+        _mahalanobis2(best, mean_m, cov_m) <= cfg.max_mahalanobis**2
+    )
     cand = best[:, None, :] + prm.offsets[None, :, :]
     log_lik = surface.score(slots, cand, dirs, ranges, normals)[0] / cfg.gain
     log_target = log_lik + _gaussian_log_pdf(cand, mean_m, cov_m)

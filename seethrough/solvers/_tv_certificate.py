@@ -1,0 +1,224 @@
+"""Dual certificates of the TV problems (Eqs. 16-18 and the noisy variants).
+
+Private helpers of :mod:`seethrough.solvers.tv`.  With ``G = D E`` (the
+gradient of Eq. 16 acting on the unknown cells, ``E`` embedding them with
+zeros in the ``zero`` cells) and ``A`` the ray matrix on the unknown cells,
+the Fenchel dual of
+
+    min_f  TV(G f) + h(A f)  [+ ι(f ≥ 0)]
+
+is ``max_{z, y}  -h*(-y)`` subject to ``‖z_cell‖ ≤ 1`` (ℓ∞ per edge for the
+anisotropic TV, ℓ2 per cell for the isotropic one) and ``Gᵀz = Aᵀy``
+(``Gᵀz − Aᵀy ≥ 0`` with ``f ≥ 0``), where the dual objective is
+
+    equality (b = A f)        bᵀy
+    ball (‖A f − b‖ ≤ eps)    bᵀy − eps ‖y‖
+    penalty (mu/2 ‖A f − b‖²) bᵀy − ‖y‖² / (2 mu).
+
+Any dual-feasible ``(z, y)`` bounds the optimum from below (weak duality), so
+``TV(f) + h(A f) − dual`` is a certified optimality gap for any feasible f.
+:func:`repair` turns an approximate dual (from ADMM or from the identified
+support) into an exactly feasible one by the minimum-norm correction of z on
+a chosen set of edges: a graph-Laplacian solve.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.csgraph as csg
+import scipy.sparse.linalg as spla
+
+from seethrough.solvers._tv_kernels import LaplacianSolver, grad_adjoint
+
+
+def dual_value(y: np.ndarray, b: np.ndarray, constraint: str, eps: float, mu: float) -> float:
+    """The dual objective at ``y`` (see the module docstring)."""
+    val = float(b @ y)
+    if constraint == "ball":
+        val -= eps * float(np.linalg.norm(y))
+    elif constraint == "penalty":
+        val -= float(y @ y) / (2.0 * mu)
+    return val
+
+
+def edge_matrix(shape: tuple[int, int], periodic: bool, keep: np.ndarray,
+                edges: np.ndarray) -> sp.csr_array:
+    """Rows ``edges`` (flat indices into the (2, ny, nx) gradient) of ``G = D E``.
+
+    Columns are the unknown cells ``keep`` (flat cell indices, sorted).
+    """
+    ny, nx = shape
+    n = ny * nx
+    axis_v = edges >= n
+    k = np.where(axis_v, edges - n, edges)
+    iy, ix = np.divmod(k, nx)
+    # Forward difference: +1 at the next cell, -1 at the cell; Eq. 16's last
+    # periodic difference is F_last - F_first, i.e. +1 at the cell, -1 at the first.
+    last_h = (~axis_v) & (ix == nx - 1)
+    last_v = axis_v & (iy == ny - 1)
+    last = last_h | last_v
+    nxt = np.where(axis_v, ((iy + 1) % ny) * nx + ix, iy * nx + (ix + 1) % nx)
+    first = np.where(axis_v, ix, iy * nx)
+    plus = np.where(last, k, nxt)
+    minus = np.where(last, first, k)
+    valid = ~last | periodic
+    rows = np.arange(edges.size)
+    col_of = np.full(n, -1, dtype=np.int64)
+    col_of[keep] = np.arange(keep.size)
+    r = np.concatenate([rows[valid], rows[valid]])
+    c = np.concatenate([col_of[plus[valid]], col_of[minus[valid]]])
+    v = np.concatenate([np.ones(valid.sum()), -np.ones(valid.sum())])
+    # A difference whose two ends are the same cell (one-wide grids) is identically 0.
+    same = np.concatenate([plus[valid] == minus[valid]] * 2)
+    ok = (c >= 0) & ~same
+    return sp.csr_array((v[ok], (r[ok], c[ok])), shape=(edges.size, keep.size))
+
+
+@dataclass
+class Repaired:
+    z: np.ndarray  # (2, ny, nx) exactly dual feasible after scaling by 1/gamma
+    y: np.ndarray
+    gamma: float  # z/gamma, y/gamma is the feasible pair
+    infeasibility: float  # max |residual of the dual equality| after the correction
+
+
+class Repairer:
+    """Minimum-norm correction of a dual field on a set of edges.
+
+    Solves ``min ‖δ‖`` over δ supported on ``edges`` with ``(Gᵀ(z0 + δ))_u =
+    (Aᵀy)_u + λ`` (λ = 0, or λ ≥ 0 with ``nonneg``), i.e. the graph Laplacian
+    system ``G_Sᵀ G_S φ = t``, ``δ = G_S φ``.  Components of the graph with no
+    edge to a ``zero`` cell are singular (constants); one cell of each is
+    grounded, which is exact when the right-hand side sums to zero there.
+    """
+
+    def __init__(self, shape: tuple[int, int], periodic: bool, keep: np.ndarray,
+                 edges: np.ndarray | None) -> None:
+        self.shape = shape
+        self.periodic = periodic
+        self.keep = keep
+        n = shape[0] * shape[1]
+        self.full = edges is None
+        self.fft = None
+        if self.full and keep.size == n:
+            # No zero cells, all edges: the Laplacian DᵀD of the whole grid (FFT/DCT).
+            self.fft = LaplacianSolver(shape, periodic)
+            self.singular_roots = np.array([0])
+            self.components = np.zeros(n, dtype=np.int64)
+            self.singular = np.array([True])
+            return
+        if edges is None:
+            edges = np.arange(2 * n)
+        self.edges = edges
+        gs = edge_matrix(shape, periodic, keep, edges)
+        self.gs = gs
+        lap = sp.csc_array(gs.T @ gs)
+        # Components among unknown cells joined by the chosen edges; a component is
+        # grounded (nonsingular) if one of its edges leads to a zero cell (a row of
+        # gs with a single entry).
+        nnz_row = np.diff(gs.indptr)
+        inc = sp.csr_array(gs != 0).astype(np.int8)
+        adj = sp.csr_array(inc.T @ inc)
+        ncomp, comp = csg.connected_components(adj, directed=False)
+        grounded = np.zeros(ncomp, dtype=bool)
+        single = np.flatnonzero(nnz_row == 1)
+        if single.size:
+            cols = gs.indices[gs.indptr[single]]
+            grounded[comp[cols]] = True
+        order = np.argsort(comp, kind="stable")
+        first = order[np.searchsorted(comp[order], np.arange(ncomp))]
+        roots = first[~grounded]
+        self.singular_roots = roots
+        self.components = comp
+        self.singular = ~grounded
+        diag = np.zeros(keep.size)
+        diag[roots] = 1.0
+        self.lu = spla.splu(sp.csc_array(lap + sp.diags_array(diag)), permc_spec="MMD_AT_PLUS_A")
+
+    def correction(self, t_u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``δ`` (2, ny, nx) with ``(Gᵀδ)_u ≈ t`` and the per-root imbalance left over."""
+        ny, nx = self.shape
+        if self.fft is not None:
+            imbalance = np.array([t_u.sum()])
+            tt = (t_u - t_u.mean()).reshape(self.shape)
+            phi = self.fft.solve(tt, 1.0, 0.0)
+            from seethrough.solvers._tv_kernels import grad
+
+            return grad(phi, self.periodic), imbalance
+        phi = self.lu.solve(t_u)
+        delta = np.zeros(2 * ny * nx)
+        delta[self.edges] = self.gs @ phi
+        return delta.reshape(2, ny, nx), phi[self.singular_roots]
+
+
+def certify(
+    z0: np.ndarray,
+    y: np.ndarray,
+    *,
+    A_u: sp.csr_array,
+    AT_u: sp.csr_array,
+    repairer: Repairer,
+    isotropic: bool,
+    nonneg: bool,
+    active: np.ndarray | None = None,
+    n_project: int = 0,
+) -> Repaired:
+    """Make ``(z0, y)`` dual feasible: correct z on the repairer's edges, then scale.
+
+    With ``nonneg``, ``active`` (bool over the unknown cells) marks where the
+    bound f ≥ 0 is taken to hold with equality, so that its multiplier
+    λ = Gᵀz − Aᵀy may stay positive there; elsewhere λ is driven to 0.
+    """
+    shape = repairer.shape
+    periodic = repairer.periodic
+    keep = repairer.keep
+    ny, nx = shape
+    gtz = grad_adjoint(z0, periodic).ravel()[keep]
+    aty = AT_u @ y
+    rho0 = gtz - aty  # must become 0 (or >= 0 with nonneg)
+    if nonneg:
+        # t = -rho0 + lam with lam >= 0 on the active cells (the bound's multiplier).
+        # On a component without a zero cell the correction must sum to 0, so lam is
+        # rescaled there to sum to the component's sum of rho0.
+        act = np.ones(keep.size, dtype=bool) if active is None else active
+        lam = np.where(act, np.maximum(rho0, 0.0), 0.0)
+        comp = repairer.components
+        ncomp = repairer.singular.size
+        s_rho = np.bincount(comp, weights=rho0, minlength=ncomp)
+        s_lam = np.bincount(comp, weights=lam, minlength=ncomp)
+        n_act = np.bincount(comp, weights=act.astype(float), minlength=ncomp)
+        sing = repairer.singular & (s_rho >= 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(s_lam > 0, s_rho / s_lam, 0.0)
+            uniform = np.where((s_lam <= 0) & (n_act > 0), s_rho / n_act, 0.0)
+        scale_c = np.where(sing, ratio, 1.0)
+        add_c = np.where(sing, uniform, 0.0)
+        lam = lam * scale_c[comp] + np.where(act, add_c[comp], 0.0)
+        t = -rho0 + lam
+    else:
+        t = -rho0
+    delta, _ = repairer.correction(t)
+    z = z0 + delta
+    # Alternating projections between the unit ball(s) and the affine set of fields
+    # with the same divergence (von Neumann): pulls the min-norm correction inside.
+    target = grad_adjoint(z, periodic).ravel()[keep]
+    for k in range(n_project):
+        mag_c = np.hypot(z[0], z[1]) if isotropic else np.abs(z)
+        top = float(mag_c.max(initial=0.0))
+        if top <= 1.0 + 1e-12 or (k == 0 and top > 1.5):
+            break  # inside already, or too far out for a few projections to help
+        zc = z / np.maximum(mag_c, 1.0)
+        d2, _ = repairer.correction(target - grad_adjoint(zc, periodic).ravel()[keep])
+        z = zc + d2
+    res = grad_adjoint(z, periodic).ravel()[keep] - aty
+    infeas = float(np.max(-res)) if nonneg else float(np.max(np.abs(res)))
+    infeas = max(infeas, 0.0)
+    if isotropic:
+        mag = float(np.hypot(z[0], z[1]).max(initial=0.0))
+    else:
+        mag = float(np.abs(z).max(initial=0.0))
+    gamma = max(1.0, mag)
+    return Repaired(z=z, y=y, gamma=gamma, infeasibility=infeas)

@@ -1,0 +1,211 @@
+"""Data-term geometry of the fast TV solver: projections tied to the ray matrix.
+
+Private helpers of :mod:`seethrough.solvers.tv`.  ``A`` here is the ray
+matrix restricted to the unknown cells and scaled so that its rows have unit
+mean norm (the solver undoes the scaling).
+
+``AffineProjector``  Euclidean projection onto ``{v : A v = b}`` (Eq. 17), with
+                     rank detection: duplicate / dependent / empty rows are
+                     dropped when consistent and reported when not.
+``GraphProjector``   projection onto the graph ``{(v, t) : t = A v}``, used for
+                     the ``"ball"`` and ``"penalty"`` data terms.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+# Above this many rows the m x m Gram matrix is not factorised (its Cholesky
+# costs m³/3 flops and 8 m² bytes); conjugate gradients are used instead.
+DIRECT_MAX_ROWS = 6000
+
+
+class InconsistentData(Exception):
+    """The equality system ``A f = b`` has no solution."""
+
+    def __init__(self, rows: np.ndarray, worst: float) -> None:
+        super().__init__(f"{rows.size} inconsistent rows, largest mismatch {worst:.3g}")
+        self.rows = rows
+        self.worst = worst
+
+
+def _gram(A: sp.csr_array) -> np.ndarray:
+    return np.asarray((A @ A.T).toarray())
+
+
+class AffineProjector:
+    """Projection onto ``{v : A v = b}`` and the least-squares multiplier.
+
+    Parameters
+    ----------
+    A : csr_array (m, n_u)
+    b : ndarray (m,)
+    rank_rtol : float
+        Pivots of the Gram matrix below ``rank_rtol * max(diag)`` are treated
+        as zero (a row dependent on the rows kept).
+    consistency_rtol : float
+        A dependent row is consistent when its ``b`` matches the value
+        predicted from the kept rows to this relative accuracy (of ``max|b|``
+        and the row's own scale).
+    """
+
+    def __init__(
+        self,
+        A: sp.csr_array,
+        b: np.ndarray,
+        *,
+        rank_rtol: float = 1e-10,
+        consistency_rtol: float = 1e-7,
+    ) -> None:
+        m = A.shape[0]
+        self.m_all = m
+        row_norm2 = np.asarray(A.multiply(A).sum(axis=1)).ravel()
+        scale_b = max(float(np.abs(b).max(initial=0.0)), 1e-300)
+        nonempty = np.flatnonzero(row_norm2 > 0)
+        empty = np.flatnonzero(row_norm2 == 0)
+        bad = empty[np.abs(b[empty]) > consistency_rtol * scale_b]
+        if bad.size:
+            raise InconsistentData(bad, float(np.abs(b[bad]).max()))
+        A1 = sp.csr_array(A[nonempty])
+        b1 = b[nonempty]
+        self.direct = A1.shape[0] <= DIRECT_MAX_ROWS
+        if self.direct:
+            K = _gram(A1)
+            c, piv, rank, _ = sla.lapack.dpstrf(
+                K, lower=1, tol=rank_rtol * float(np.max(np.diag(K), initial=1.0))
+            )
+            piv = piv - 1
+            keep = piv[:rank]  # pivot order, so that the factor's leading block applies
+            dep = piv[rank:]
+            L11 = np.tril(c[:rank, :rank])
+            if dep.size:
+                coef = sla.cho_solve((L11, True), K[np.ix_(keep, dep)])
+                pred = coef.T @ b1[keep]
+                tol = consistency_rtol * scale_b * (1.0 + np.abs(coef).sum(axis=0))
+                mism = np.abs(pred - b1[dep])
+                if np.any(mism > tol):
+                    rows = nonempty[dep[mism > tol]]
+                    raise InconsistentData(rows, float(mism.max()))
+            self.rows = nonempty[keep]
+            self.A = sp.csr_array(A1[keep])
+            self.b = b1[keep]
+            self.chol = (L11, True)
+        else:
+            self.rows = nonempty
+            self.A = A1
+            self.b = b1
+            self.chol = None
+            self._c = np.zeros(self.A.shape[0])
+        self.AT = sp.csr_array(self.A.T)
+        self.n_dropped = m - self.rows.size
+
+    def solve_gram(self, r: np.ndarray, *, x0: np.ndarray | None = None,
+                   rtol: float = 1e-10) -> np.ndarray:
+        """``(A Aᵀ)⁻¹ r``: Cholesky, or CG warm-started at ``x0``."""
+        if self.chol is not None:
+            # Two triangular solves (level-2 BLAS) beat LAPACK's potrs for one vector.
+            L = self.chol[0]
+            h = sla.solve_triangular(L, r, lower=True, check_finite=False)
+            return sla.solve_triangular(L, h, lower=True, trans="T", check_finite=False)
+        op = spla.LinearOperator(
+            (self.A.shape[0],) * 2, matvec=lambda c: self.A @ (self.AT @ c), dtype=float
+        )
+        x, _ = spla.cg(op, r, x0=x0, rtol=rtol, maxiter=500)
+        return x
+
+    def project(self, q: np.ndarray) -> np.ndarray:
+        """The point of ``{A v = b}`` nearest to ``q``."""
+        r = self.A @ q - self.b
+        if self.chol is None:
+            self._c = self.solve_gram(r, x0=self._c, rtol=1e-8)
+            return q - self.AT @ self._c
+        return q - self.AT @ self.solve_gram(r)
+
+    def multiplier(self, g: np.ndarray) -> np.ndarray:
+        """``argmin_y ‖Aᵀy − g‖`` (the data multiplier that best explains ``g``)."""
+        return self.solve_gram(self.A @ g)
+
+    def expand(self, y: np.ndarray) -> np.ndarray:
+        """A multiplier on the kept rows as one on all rows (0 on dropped rows)."""
+        out = np.zeros(self.m_all)
+        out[self.rows] = y
+        return out
+
+
+class GraphProjector:
+    """Projection onto ``{(v, t) : t = A v}`` in the plain Euclidean norm.
+
+    ``v = q + Aᵀ (I + A Aᵀ)⁻¹ (r − A q)``, ``t = A v``.  ``I + A Aᵀ`` is
+    positive definite whatever the rays, so duplicate or empty rows need no
+    special care here.
+    """
+
+    def __init__(self, A: sp.csr_array) -> None:
+        self.A = A
+        self.AT = sp.csr_array(A.T)
+        m = A.shape[0]
+        self.direct = m <= DIRECT_MAX_ROWS
+        if self.direct:
+            self.chol = (np.linalg.cholesky(_gram(A) + np.eye(m)), True)
+        else:
+            self.chol = None
+            self._c = np.zeros(m)
+
+    def project(self, q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        rhs = r - self.A @ q
+        if self.chol is not None:
+            L = self.chol[0]
+            h = sla.solve_triangular(L, rhs, lower=True, check_finite=False)
+            c = sla.solve_triangular(L, h, lower=True, trans="T", check_finite=False)
+        else:
+            m = self.A.shape[0]
+            op = spla.LinearOperator((m, m), matvec=lambda c: c + self.A @ (self.AT @ c),
+                                     dtype=float)
+            c, _ = spla.cg(op, rhs, x0=self._c, rtol=1e-8, maxiter=200)
+            self._c = c
+        v = q + self.AT @ c
+        return v, self.A @ v
+
+
+class RidgeFit:
+    """``argmin_y ‖Aᵀy − g‖² + ε‖y‖²`` with a tiny ε: the multiplier fit for ball / penalty.
+
+    ``A Aᵀ`` may be singular (duplicate or empty rows); the ridge ε = 1e-10 ×
+    mean(diag) keeps the Cholesky factor defined and changes the fit only at
+    rounding level on the rows that matter.
+    """
+
+    def __init__(self, A: sp.csr_array) -> None:
+        self.A = A
+        self.AT = sp.csr_array(A.T)
+        m = A.shape[0]
+        self.direct = m <= DIRECT_MAX_ROWS
+        if self.direct:
+            K = _gram(A)
+            ridge = 1e-10 * max(float(np.mean(np.diag(K))), 1e-300)
+            self.L = np.linalg.cholesky(K + ridge * np.eye(m))
+        else:
+            self._c = np.zeros(m)
+
+    def solve_gram(self, r: np.ndarray) -> np.ndarray:
+        if self.direct:
+            h = sla.solve_triangular(self.L, r, lower=True, check_finite=False)
+            return sla.solve_triangular(self.L, h, lower=True, trans="T", check_finite=False)
+        m = self.A.shape[0]
+        op = spla.LinearOperator((m, m), matvec=lambda c: self.A @ (self.AT @ c), dtype=float)
+        self._c, _ = spla.cg(op, r, x0=self._c, rtol=1e-10, maxiter=500)
+        return self._c
+
+    def multiplier(self, g: np.ndarray) -> np.ndarray:
+        return self.solve_gram(self.A @ g)
+
+    def null_part(self, v: np.ndarray) -> np.ndarray:
+        """The component of ``v`` in the null space of ``Aᵀ`` (dependent / empty rows)."""
+        return v - self.A @ (self.AT @ self.solve_gram(v))
+
+    def least_norm(self, b: np.ndarray) -> np.ndarray:
+        """The least-norm least-squares solution ``Aᵀ(AAᵀ)⁻¹ b``."""
+        return self.AT @ self.solve_gram(b)

@@ -1,0 +1,95 @@
+"""A dual field for a given primal point (private helper of the fast TV solver).
+
+Used to certify a warm start ``x0`` before any ADMM iteration: ADMM's
+multipliers start from nothing, but the optimality conditions at ``x0`` pin
+most of z (``z = ∂‖·‖`` of the non-zero differences) and leave a box / disc
+on the cells whose gradient vanishes.  The remaining freedom is chosen by
+accelerated projected gradient (FISTA, Beck & Teboulle 2009) on
+
+    min_z  ½ ‖Π (Gᵀz − Aᵀy₀)‖²   over z in ∂TV(x0),
+
+where ``Π`` removes the part in the range of ``Aᵀ`` for the equality
+constraint (y is then free) and is the identity for the ball / penalty,
+whose multiplier y₀ follows from the residual of x0.  The result only seeds
+:func:`seethrough.solvers._tv_certificate.certify`, which makes it exactly
+feasible and measures the gap, so an inexact minimiser costs accuracy of the
+bound, never its validity.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from seethrough.solvers._tv_kernels import grad, grad_adjoint
+
+
+def dual_field(s: Any, x: np.ndarray, *, n_iter: int = 200, refit_every: int = 1,
+               g: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(z, y)`` (scaled units of the solver state ``s``) for the primal point ``x``.
+
+    ``g`` replaces ``D x`` as the gradient whose zeros and directions define
+    ∂TV (ADMM's shrunk differences, which have exact zeros).
+    """
+    periodic, keep = s.periodic, s.keep
+    if g is None:
+        g = grad(x, periodic)
+    top = max(float(np.abs(g).max(initial=0.0)), 1e-300)
+    if s.isotropic:
+        mag = np.hypot(g[0], g[1])
+        moving = mag <= 1e-7 * top  # cells whose gradient vanishes: z in the unit disc
+        fixed_z = np.where(moving, 0.0, g / np.where(moving, 1.0, mag))
+        free = np.stack([moving, moving])
+    else:
+        free = np.abs(g) <= 1e-7 * top
+        fixed_z = np.where(free, 0.0, np.sign(g))
+    x_u = x.ravel()[keep]
+    if s.constraint == "penalty":
+        y_fixed = s.mu * (s.b - s.A_u @ x_u)
+    elif s.constraint == "ball":
+        r = s.b - s.A_u @ x_u
+        nr = float(np.linalg.norm(r))
+        y_fixed = r / nr if nr > 0 else np.zeros_like(r)  # direction; scaled by LS below
+    else:
+        y_fixed = None
+
+    def fit_y(z: np.ndarray) -> np.ndarray:
+        u = grad_adjoint(z, periodic).ravel()[keep]
+        if y_fixed is None:
+            return s.fit.multiplier(u)
+        if s.constraint == "ball":
+            d = s.A_eff.T @ y_fixed
+            return max(float(d @ u) / max(float(d @ d), 1e-300), 0.0) * y_fixed
+        return y_fixed
+
+    def residual(z: np.ndarray, aty: np.ndarray) -> np.ndarray:
+        return grad_adjoint(z, periodic).ravel()[keep] - aty
+
+    def project(z: np.ndarray) -> np.ndarray:
+        if s.isotropic:
+            mag = np.maximum(np.hypot(z[0], z[1]), 1.0)
+            zp = z / mag
+        else:
+            zp = np.clip(z, -1.0, 1.0)
+        return np.where(free, zp, fixed_z)
+
+    z = fixed_z.copy()
+    zk, t = z.copy(), 1.0
+    step = 1.0 / 8.0  # 1 / ‖D‖² for the 2-D forward differences
+    ny, nx = s.shape
+    y = fit_y(z)
+    aty = s.AT_eff @ y
+    for k in range(n_iter):
+        if k % refit_every == 0:
+            # y eliminated (refitted at the extrapolated point, one Gram solve per step):
+            # the step is then a gradient step of ½‖Π Gᵀz‖².
+            y = fit_y(zk)
+            aty = s.AT_eff @ y
+        full = np.zeros(ny * nx)
+        full[keep] = residual(zk, aty)
+        z_new = project(zk - step * grad(full.reshape(ny, nx), periodic))
+        t_new = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
+        zk = z_new + ((t - 1.0) / t_new) * (z_new - z)
+        z, t = z_new, t_new
+    return z, fit_y(z)

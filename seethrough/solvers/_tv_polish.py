@@ -1,0 +1,221 @@
+"""Support identification and polishing for the anisotropic TV problems.
+
+Private helper of :mod:`seethrough.solvers.tv`.  With the ℓ1 (anisotropic)
+norm of Eq. 16 the equality problem is a linear programme; its solution sits
+on a face where a set Z of differences vanishes.  Cells joined by Z edges
+form regions of one common value, so on that face ``f = P c`` (``P`` the
+region indicator, one unknown per region) and the data reduce to the small
+system ``(A P) c = b``.  Once ADMM's shrinkage has found Z, this system is
+solved exactly (least squares / the KKT system of the face for the ball and
+penalty variants), and the face's dual — signs of the non-zero differences
+fixed, the rest of z corrected on Z by a graph-Laplacian solve — certifies
+the result (see :mod:`seethrough.solvers._tv_certificate`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+import scipy.sparse.csgraph as csg
+
+from seethrough.solvers._tv_certificate import Repairer
+from seethrough.solvers._tv_dual import dual_field
+from seethrough.solvers._tv_kernels import grad, grad_adjoint
+
+# FISTA iterations for the face dual (measured: 64² coordinated certified at it 20, not 70).
+_FISTA = 100
+
+
+def _edge_ends(shape: tuple[int, int], periodic: bool) -> tuple[np.ndarray, np.ndarray,
+                                                                 np.ndarray]:
+    """For every edge (flat index into (2, ny, nx)): its two cells and whether it exists."""
+    ny, nx = shape
+    n = ny * nx
+    k = np.arange(n)
+    iy, ix = np.divmod(k, nx)
+    a_h = k
+    b_h = iy * nx + (ix + 1) % nx
+    a_v = k
+    b_v = ((iy + 1) % ny) * nx + ix
+    valid_h = (ix < nx - 1) | periodic
+    valid_v = (iy < ny - 1) | periodic
+    a = np.concatenate([a_h, a_v])
+    b = np.concatenate([b_h, b_v])
+    valid = np.concatenate([valid_h, valid_v]) & (a != b)
+    return a, b, valid
+
+
+def regions(shape: tuple[int, int], periodic: bool, zero_flat: np.ndarray,
+            joined: np.ndarray) -> tuple[np.ndarray, int]:
+    """Label the cells by the components of the graph of ``joined`` edges.
+
+    Zero cells are tied to one ground node.  Returns ``(label, ground)``:
+    ``label`` (n,) and the ground's label.
+    """
+    n = shape[0] * shape[1]
+    a, b, valid = _edge_ends(shape, periodic)
+    sel = joined & valid
+    za = np.flatnonzero(zero_flat)
+    rows = np.concatenate([a[sel], za])
+    cols = np.concatenate([b[sel], np.full(za.size, n)])
+    adj = sp.csr_array((np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(n + 1, n + 1))
+    _, label = csg.connected_components(adj, directed=False)
+    return label[:n], int(label[n])
+
+
+def _indicator(lab_u: np.ndarray, free: np.ndarray) -> tuple[sp.csc_array, np.ndarray]:
+    """Sparse (n_u, K) indicator of the free regions, and their labels."""
+    ids = np.flatnonzero(free)
+    col = np.full(free.size, -1, dtype=np.int64)
+    col[ids] = np.arange(ids.size)
+    cc = col[lab_u]
+    rows = np.flatnonzero(cc >= 0)
+    P = sp.csc_array((np.ones(rows.size), (rows, cc[rows])), shape=(lab_u.size, ids.size))
+    return P, ids
+
+
+def polish(s: Any, *, w: np.ndarray, z: np.ndarray, v: np.ndarray,
+           best_objective: float = np.inf) -> dict | None:
+    """Try a face: ADMM's zero differences, or (every other call) thresholded |D v|.
+
+    Faces whose polished objective cannot beat ``best_objective`` are not
+    certified (the certificate's Laplacian solves are the costly part).
+    """
+    count = s.__dict__.get("_polish_calls", 0)
+    s._polish_calls = count + 1
+    gv = np.abs(grad(v, s.periodic))
+    top = float(gv.max(initial=0.0))
+    faces = [w == 0]
+    if count % 2 == 1:
+        faces += [gv <= 1e-3 * top, gv <= 1e-2 * top]
+    best = None
+    for joined in faces:
+        out = _polish_face(s, joined=joined.ravel(), w=w, z=z, v=v,
+                           best_objective=best_objective)
+        if out is not None and (best is None or out["gap"] < best["gap"]):
+            best = out
+        if best is not None and best["gap"] <= s.tol:
+            break
+    return best
+
+
+def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
+                 v: np.ndarray, best_objective: float = np.inf) -> dict | None:
+    """Solve the face identified by the zeros of ``w`` exactly; certify it.
+
+    ``s`` is the solver state (``seethrough.solvers.tv._ADMM``); ``w`` the
+    shrunk differences, ``z`` the TV multiplier field, ``v`` the data iterate.
+    Returns ``None`` when the face gives no usable point.
+    """
+    shape, periodic, keep = s.shape, s.periodic, s.keep
+    A, b = s.A_eff, s.b_eff
+    label, ground = regions(shape, periodic, s.zero_flat, joined)
+    lab_u = label[keep]
+    nlab = max(int(label.max()), ground) + 1
+    free = np.ones(nlab, dtype=bool)
+    free[ground] = False
+    present = np.zeros(nlab, dtype=bool)
+    present[lab_u] = True
+    free &= present
+    v_u = v.ravel()[keep]
+    # Signs of the differences that cross between regions (the linear part of TV on
+    # the face); ADMM's own sign where its shrinkage kept the difference.
+    sign_w = np.where(w != 0, np.sign(w), np.sign(grad(v, periodic)))
+    sign_w.ravel()[joined] = 0.0
+    scale_b = max(float(np.linalg.norm(b)), 1e-300)
+    c = None
+    for _ in range(10):  # nonneg: ground regions that come out negative, then re-solve
+        P, ids = _indicator(lab_u, free)
+        K = ids.size
+        if K == 0 or K > A.shape[0]:
+            return None  # more regions than rays: not a vertex, the face is not settled yet
+        B = np.asarray((A @ P).toarray()) if sp.issparse(A @ P) else np.asarray(A @ P)
+        counts = np.asarray(P.sum(axis=0)).ravel()
+        c0 = (P.T @ v_u) / counts
+        try:
+            cho = (np.linalg.cholesky(B.T @ B), True)
+        except np.linalg.LinAlgError:
+            return None  # regions the rays cannot tell apart: not a vertex
+        if s.constraint == "equality":
+            c = c0 + sla.cho_solve(cho, B.T @ (b - B @ c0))
+            if np.linalg.norm(B @ c - b) > 1e-9 * scale_b:
+                return None
+        else:
+            gvec = P.T @ grad_adjoint(sign_w, periodic).ravel()[keep]
+            if s.constraint == "penalty":
+                c = sla.cho_solve(cho, B.T @ b - gvec / s.mu)
+            else:
+                c_ls = sla.cho_solve(cho, B.T @ b)
+                r_ls = float(np.linalg.norm(b - B @ c_ls))
+                if r_ls > s.eps:
+                    return None
+                h = sla.cho_solve(cho, gvec)
+                d = float(np.linalg.norm(B @ h))
+                tau = math.sqrt(max(s.eps**2 - r_ls**2, 0.0)) / d if d > 0 else 0.0
+                c = c_ls - tau * h
+        if not s.nonneg:
+            break
+        cscale = float(np.abs(c).max(initial=0.0))
+        neg = c < -1e-12 * cscale  # rounding-level negatives are clipped below, not grounded
+        if not neg.any():
+            c = np.maximum(c, 0.0)
+            break
+        free[ids[neg]] = False
+    else:
+        return None
+    x_u = P @ c
+    x = s.embed(x_u)
+    if not s.feasible(x):
+        return None
+    obj = s.objective(x)
+    if obj > best_objective * (1 + 1e-12) + 1e-300:
+        return None  # no better than a point already held: nothing to certify
+
+    # ---- dual of the face: signs fixed where the polished differences are non-zero
+    gp = grad(x, periodic)
+    flat = gp.ravel()
+    _, _, valid = _edge_ends(shape, periodic)
+    rep_edges = np.flatnonzero((flat == 0) & valid)
+    nz = flat != 0
+    # The Laplacian of a face is factorised once and reused while the face recurs.
+    cache = s.__dict__.setdefault("_repairers", {})
+    key = hash(rep_edges.tobytes())
+    rep = cache.get(key)
+    if rep is None:
+        rep = Repairer(shape, periodic, keep, rep_edges)
+        if len(cache) > 8:
+            cache.clear()
+        cache[key] = rep
+    lb, yy, zz = -math.inf, None, None
+    # Two starting fields on the free edges: ADMM's multiplier, and zero (whose
+    # minimum-norm correction is the smoothest flow); the better bound is kept.
+    starts = [np.clip(z, -1.0, 1.0).ravel(), np.zeros(flat.size)]
+    if _FISTA:
+        starts.append(dual_field(s, x, n_iter=_FISTA)[0].ravel())
+    for start in starts:
+        zc = start.copy()
+        zc[nz] = np.sign(flat[nz])
+        zc = zc.reshape(2, *shape)
+        gtz = grad_adjoint(zc, periodic).ravel()[keep]
+        rhs = P.T @ gtz
+        if s.constraint == "penalty":
+            y = s.mu * (b - B @ c)  # the face's KKT multiplier: Bᵀy = PᵀGᵀz
+        else:
+            y0 = s.fit.multiplier(gtz)
+            if s.constraint == "ball":
+                r = b - B @ c
+                d = B.T @ r
+                y0 = max(float(d @ rhs) / max(float(d @ d), 1e-300), 0.0) * r
+            y = y0 + B @ sla.cho_solve(cho, rhs - B.T @ y0)  # least change: Bᵀy = rhs
+        lb_i, yy_i = s.lower_bound(zc, y, x_u, repairer=rep, n_project=20)
+        if lb_i > lb:
+            lb, yy, zz = lb_i, yy_i, s._last_z
+        if obj - lb <= s.tol * max(abs(obj), 1e-12):
+            break
+    gap = max(obj - lb, 0.0) / max(abs(obj), 1e-12)
+    return {"x": x, "objective": obj, "lower_bound": lb, "y": yy, "z": zz, "regions": K,
+            "gap": gap}

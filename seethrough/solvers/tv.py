@@ -1,0 +1,683 @@
+"""Fast total-variation minimisation: every variant of ``formulations.tv`` (Eqs. 16-18).
+
+The problem, with ``f`` the map on the unknown cells (the ``zero`` cells,
+Φ_las f = 0 of Eq. 18, are eliminated: they are fixed to 0 and are not
+unknowns), ``TV`` of Eq. 16 and ``A`` the ray matrix Φ::
+
+    "equality"  min TV(f)                     s.t. A f = b            (Eq. 17/18)
+    "ball"      min TV(f)                     s.t. ‖A f − b‖₂ ≤ eps
+    "penalty"   min TV(f) + (mu/2) ‖A f − b‖₂²
+
+optionally with ``f ≥ 0`` (``nonneg``).  See :func:`tv`.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+import types
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import scipy.sparse as sp
+
+from seethrough._validation import (
+    check_array,
+    check_choice,
+    check_mask,
+    check_matrix,
+    check_scalar,
+    check_vector,
+    fail,
+)
+from seethrough.grid import as_grid
+from seethrough.operators import BOUNDARIES
+from seethrough.solution import INFEASIBLE, MAX_ITER, OPTIMAL, Solution, warn_not_converged
+from seethrough.solvers._tv_blas import single_thread_blas
+from seethrough.solvers._tv_certificate import Repairer, certify, dual_value
+from seethrough.solvers._tv_data import (
+    AffineProjector,
+    GraphProjector,
+    InconsistentData,
+    RidgeFit,
+)
+from seethrough.solvers._tv_dual import dual_field
+from seethrough.solvers._tv_kernels import (
+    LaplacianSolver,
+    grad,
+    grad_adjoint,
+    shrink_aniso,
+    shrink_iso,
+    tv_value,
+)
+from seethrough.solvers._tv_polish import polish
+
+NORMS = ("anisotropic", "isotropic")
+CONSTRAINTS = ("equality", "ball", "penalty")
+SOLVER_NAME = "seethrough.tv/admm"
+
+_RELAX = 1.6  # over-relaxation of ADMM (Eckstein & Bertsekas 1992), 1.5-1.8 is customary
+_CHECK_EVERY = 10  # iterations between certificate / polish attempts
+_BALANCE_EVERY = 10  # iterations between penalty adaptations (residual balancing)
+_SIGMA_RATIO = 1.0  # sigma / rho of the data split (measured: 0.3-10 change little)
+
+
+def _validate(A, b, grid, norm, constraint, eps, mu, boundary, zero, nonneg, x0, tol, max_iter,
+              callback):
+    grid = as_grid(grid)
+    A = check_matrix("A", A, grid.n)
+    b = check_vector("b", b, A.shape[0])
+    norm = check_choice("norm", norm, NORMS)
+    constraint = check_choice("constraint", constraint, CONSTRAINTS)
+    boundary = check_choice("boundary", boundary, BOUNDARIES)
+    if constraint == "ball":
+        if eps is None:
+            fail("eps", "a radius >= 0 with constraint='ball'", eps)
+        eps = check_scalar("eps", eps, low=0.0)
+    else:
+        eps = None
+    if constraint == "penalty":
+        if mu is None:
+            fail("mu", "a weight > 0 with constraint='penalty'", mu)
+        mu = check_scalar("mu", mu, low=0.0, low_inclusive=False)
+    else:
+        mu = None
+    zero = check_mask("zero", zero, grid.shape)
+    if not isinstance(nonneg, bool | np.bool_):
+        fail("nonneg", "True or False", nonneg)
+    if x0 is not None:
+        x0 = check_array("x0", x0)
+        if x0.shape not in (grid.shape, (grid.n,)):
+            fail("x0", f"an array of shape {grid.shape} (or ({grid.n},))", x0)
+        x0 = x0.reshape(grid.shape)
+    tol = check_scalar("tol", tol, low=0.0, low_inclusive=False, high=1.0)
+    max_iter = check_scalar("max_iter", max_iter, low=0, integer=True)
+    if callback is not None and not callable(callback):
+        fail("callback", "a callable or None", callback)
+    return grid, A, b, norm, constraint, eps, mu, boundary, zero, bool(nonneg), x0, tol, max_iter
+
+
+def tv(
+    A: Any,
+    b: Any,
+    grid: Any,
+    *,
+    norm: str = "anisotropic",
+    constraint: str = "equality",
+    eps: float | None = None,
+    mu: float | None = None,
+    boundary: str = "periodic",
+    zero: Any = None,
+    nonneg: bool = False,
+    x0: Any = None,
+    tol: float = 1e-6,
+    max_iter: int = 5000,
+    callback: Callable[[int, np.ndarray], Any] | None = None,
+) -> Solution:
+    """Minimise TV (Eq. 16) subject to the ray data: Eq. 17, Eq. 18 and noisy variants.
+
+    Same arguments, meaning and return type as ``formulations.tv`` (the cvxpy
+    ground truth), plus ``x0``, ``tol``, ``max_iter`` and ``callback``.
+
+    Parameters
+    ----------
+    A : sparse or dense matrix, shape (m, ny*nx)
+        Ray matrix Φ (:func:`seethrough.rays.ray_matrix`).  Duplicate,
+        dependent and empty rows are allowed.
+    b : array, shape (m,)
+        Measurements (centred RSSI ỹ).
+    grid : Grid or (ny, nx)
+    norm : {"anisotropic", "isotropic"}
+        ℓ1 or ℓ2 norm of the per-cell gradient ``D_{i,j}(f)`` of Eq. 16.
+    constraint : {"equality", "ball", "penalty"}
+        ``A f = b`` (Eq. 17); ``‖A f − b‖₂ ≤ eps``; or the objective
+        ``TV(f) + (mu/2)‖A f − b‖₂²``.
+    eps, mu : float
+        Required with ``"ball"`` (radius ≥ 0) resp. ``"penalty"`` (weight > 0).
+    boundary : {"periodic", "neumann"}
+        Difference past the last column / row (:mod:`seethrough.operators`).
+    zero : bool array (ny, nx), optional
+        Cells fixed to 0 (I_f, Φ_las of Eq. 18).  They are eliminated from
+        the unknowns; the differences between them and their neighbours are
+        part of TV as usual.
+    nonneg : bool, default False
+        Add ``f ≥ 0``.
+    x0 : array (ny, nx), optional
+        Warm start (e.g. the solution of a neighbouring problem).  Its
+        multipliers are estimated from the optimality conditions at ``x0``
+        and ``x0`` is checked (certified) before the first iteration.
+    tol : float, default 1e-6
+        Relative optimality gap at which to stop (see Notes).  1e-6 keeps the
+        returned objective well inside the 1e-4 agreement with Clarabel's
+        optimum that the tests demand.
+    max_iter : int, default 5000
+        ADMM iteration cap.
+    callback : callable, optional
+        ``callback(k, x)`` after iteration ``k`` with the current map (ny, nx).
+
+    Returns
+    -------
+    Solution
+        ``x`` (ny, nx) with the ``zero`` cells exactly 0; ``objective`` TV(x)
+        (+ the penalty); ``status`` ``"optimal"``, ``"max_iter"`` (with a
+        :class:`~seethrough.ConvergenceWarning`) or ``"infeasible"`` (an
+        inconsistent equality system: ``info["message"]`` suggests
+        ``constraint="ball"``); ``history`` one row per iteration
+        (``iteration, objective, primal_residual, dual_residual, rho, gap``);
+        ``info``: ``gap`` (certified relative gap), ``lower_bound``,
+        ``residual`` (‖A x − b‖₂ in the units of b), ``polished``, ``y`` (data
+        multiplier), ``dropped_rows``.
+
+    Notes
+    -----
+    **Algorithm.**  ADMM (Boyd et al., "Distributed optimization and
+    statistical learning via the alternating direction method of
+    multipliers", 2011) on the splitting ``w = D f`` (TV prox: soft
+    thresholding), ``v = f`` with ``v`` in the data set, ``p = f`` with
+    ``p ≥ 0`` (only with ``nonneg``).  The f-step solves
+    ``(ρ DᵀD + σ I) f = …``, diagonalised by the 2-D FFT (periodic) or DCT
+    (neumann), which is TVAL3's observation (C. Li, PhD thesis, Rice 2009,
+    the solver the paper uses) carried to an exact step.  The data step is
+    the Euclidean projection onto ``{A f = b}`` (Cholesky of ``A Aᵀ`` once,
+    with rank detection for duplicate / empty rows) or onto the graph
+    ``{(v, t): t = A v}`` followed by the prox of the ball / penalty.  Zero
+    cells are pinned in the data step.  ρ = σ is adapted by residual
+    balancing (Boyd et al. §3.4.1) and over-relaxation 1.6 is used.  Above
+    6000 rays the m × m Cholesky factor is replaced by conjugate gradients
+    (slow: see the benchmark ``experiments/bench_tv.py``).
+
+    With ``nonneg`` the problem without ``f ≥ 0`` is solved first (a
+    quarter of ``max_iter``): when its certified optimum is non-negative it
+    is optimal for the constrained problem as well; otherwise ADMM
+    continues from it with the split ``p = f ≥ 0``.  Dense linear algebra
+    runs on one BLAS thread (see ``_tv_blas``).
+
+    **Support identification and polishing.**  Every 10 iterations, for the
+    anisotropic norm, the differences that ADMM's shrinkage sets to zero
+    define regions of equal value; the reduced problem on that face (a
+    least-squares system in one value per region) is solved exactly and
+    checked as below.  This gives the exact LP vertex once the support has
+    settled, typically long before ADMM converges.
+
+    **Stopping rule.**  Stop with ``status="optimal"`` when a primal point
+    ``x`` (feasible to rounding for ``"equality"``; ``‖Ax − b‖ ≤ eps(1 + tol)``
+    for ``"ball"``) and an exactly dual-feasible pair ``(z, y)`` (the ADMM
+    multipliers, or the polished face's, corrected by a minimum-norm graph
+    Laplacian solve and scaled into the unit ball) give
+    ``(P(x) − D(z, y)) ≤ tol · max(|P(x)|, 1e-12)`` — a certified relative
+    duality gap (the dual objective is maximised in closed form over the
+    part of y that empty / dependent rays leave free).  Certificates are
+    computed every 10 iterations.  Otherwise stop at ``max_iter`` with ``status="max_iter"``
+    and a ``ConvergenceWarning``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> sol = tv(np.eye(4), [0.0, 1.0, 1.0, 0.0], (2, 2))
+    >>> bool(np.allclose(sol.x, [[0, 1], [1, 0]])), sol.status
+    (True, 'optimal')
+    """
+    with single_thread_blas():
+        return _tv(A, b, grid, norm=norm, constraint=constraint, eps=eps, mu=mu,
+                   boundary=boundary, zero=zero, nonneg=nonneg, x0=x0, tol=tol,
+                   max_iter=max_iter, callback=callback)
+
+
+def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, tol, max_iter,
+        callback) -> Solution:
+    t_start = time.perf_counter()
+    (grid, A, b, norm, constraint, eps, mu, boundary, zero, nonneg, x0, tol,
+     max_iter) = _validate(A, b, grid, norm, constraint, eps, mu, boundary, zero, nonneg, x0,
+                           tol, max_iter, callback)
+    solver = _ADMM(A, b, grid.shape, norm=norm, constraint=constraint, eps=eps, mu=mu,
+                   boundary=boundary, zero=zero, nonneg=nonneg, tol=tol)
+    try:
+        solver.setup()
+    except InconsistentData as err:
+        msg = (f"the equality system A f = b has no solution ({err}; rows "
+               f"{err.rows[:5].tolist()}{'...' if err.rows.size > 5 else ''}): noisy or "
+               "duplicate rays, or rays through zero cells only with b != 0; use "
+               "constraint='ball' with eps >= the noise norm, or constraint='penalty'")
+        return Solution(x=np.full(grid.shape, np.nan), objective=math.nan, status=INFEASIBLE,
+                        n_iter=0, solve_time=time.perf_counter() - t_start, solver=SOLVER_NAME,
+                        info={"message": msg, "inconsistent_rows": err.rows})
+    result = None
+    if nonneg and max_iter > 0:
+        # Solve the relaxation without f >= 0 first: when its certified optimum is
+        # non-negative it is optimal for the constrained problem too (λ = 0 is a valid
+        # bound multiplier), and the relaxation converges much faster than the ADMM
+        # with the extra split.  Otherwise continue from it with the bound.
+        solver.nonneg = False
+        budget = max(min(max_iter, 50), max_iter // 4)
+        relaxed = solver.run(x0=x0, max_iter=budget, callback=callback)
+        x_r = relaxed["x"]
+        top = float(np.abs(x_r).max(initial=0.0))
+        solver.nonneg = True
+        solver._x_ls = None
+        if relaxed["converged"] and x_r.min(initial=0.0) >= -1e-9 * max(top, 1e-300):
+            x_r = np.maximum(x_r, 0.0)
+            relaxed["x"] = x_r
+            relaxed["objective"] = solver.objective(x_r)
+            relaxed["info"]["relaxation"] = "f >= 0 not binding: optimum of the relaxation"
+            result = relaxed
+        else:
+            result = _nonneg_stages(solver, relaxed, max_iter=max_iter, callback=callback)
+    if result is None:
+        result = solver.run(x0=x0, max_iter=max_iter, callback=callback)
+    status = OPTIMAL if result["converged"] else MAX_ITER
+    if not result["converged"]:
+        warn_not_converged(SOLVER_NAME, result["n_iter"],
+                           f"certified relative gap {result['gap']:.3g} > tol={tol:g}")
+    return Solution(x=result["x"], objective=result["objective"], status=status,
+                    n_iter=result["n_iter"], solve_time=time.perf_counter() - t_start,
+                    solver=SOLVER_NAME, history=result["history"], info=result["info"])
+
+
+def _merge(first: dict, second: dict) -> dict:
+    """``second`` continued after ``first``: iterations and histories added up."""
+    h2 = second["history"].copy()
+    h2["iteration"] += first["n_iter"]
+    second["history"] = pd.concat([first["history"], h2], ignore_index=True)
+    second["n_iter"] += first["n_iter"]
+    return second
+
+
+def _nonneg_stages(solver, relaxed, *, max_iter, callback) -> dict:
+    """f >= 0 binding: ADMM with the split p = f >= 0, from the relaxation's solution.
+
+    (Measured and dropped: an active-set stage fixing ADMM's bound cells to 0
+    solved the restricted problem fast, but its multipliers on those cells are
+    not pinned by it and failed to certify the original problem.)
+    """
+    rest = solver.run(x0=np.maximum(relaxed["x"], 0.0),
+                      max_iter=max(max_iter - relaxed["n_iter"], 0), callback=callback)
+    return _merge(relaxed, rest)
+
+
+class _ADMM:
+    """State and iterations of the solver of :func:`tv` (private)."""
+
+    def __init__(self, A, b, shape, *, norm, constraint, eps, mu, boundary, zero, nonneg, tol):
+        self.shape = shape
+        self.n = shape[0] * shape[1]
+        self.isotropic = norm == "isotropic"
+        self.constraint = constraint
+        self.periodic = boundary == "periodic"
+        self.nonneg = nonneg
+        self.tol = tol
+        zero_flat = np.zeros(self.n, dtype=bool) if zero is None else zero.ravel()
+        self.zero_flat = zero_flat
+        self.keep = np.flatnonzero(~zero_flat)
+        # Scale the rays so that the mean squared row norm is 1: the data step then
+        # weighs like the other splits and eps / mu follow (eps/a, mu a²).
+        A_u = sp.csr_array(A[:, self.keep]) if self.keep.size < self.n else A
+        row2 = float(A_u.multiply(A_u).sum()) / max(A_u.shape[0], 1)
+        self.a_scale = math.sqrt(row2) if row2 > 0 else 1.0
+        self.A_orig, self.b_orig = A, b
+        self.A_u = sp.csr_array(A_u / self.a_scale)
+        self.b = b / self.a_scale
+        self.eps = None if eps is None else eps / self.a_scale
+        self.mu = None if mu is None else mu * self.a_scale**2
+
+    # ------------------------------------------------------------------ setup
+    def setup(self) -> None:
+        if self.constraint == "equality":
+            self.proj = AffineProjector(self.A_u, self.b)
+            self.fit = self.proj
+            self.A_eff, self.b_eff = self.proj.A, self.proj.b
+        else:
+            self.proj = GraphProjector(self.A_u)
+            self.fit = RidgeFit(self.A_u)
+            self.A_eff, self.b_eff = self.A_u, self.b
+            self._x_ls: np.ndarray | None = None
+        self._x_ls = None
+        self._pn_b = None
+        self.AT_eff = sp.csr_array(self.A_eff.T)
+        self.lap = LaplacianSolver(self.shape, self.periodic)
+        self._repairer: Repairer | None = None
+
+    def repairer(self) -> Repairer:
+        if self._repairer is None:
+            self._repairer = Repairer(self.shape, self.periodic, self.keep, None)
+        return self._repairer
+
+    # ------------------------------------------------------------ objectives
+    def data_term(self, x_u: np.ndarray) -> float:
+        if self.constraint == "penalty":
+            r = self.A_u @ x_u - self.b
+            return 0.5 * self.mu * float(r @ r)
+        return 0.0
+
+    def objective(self, x: np.ndarray) -> float:
+        return tv_value(grad(x, self.periodic), self.isotropic) + self.data_term(
+            x.ravel()[self.keep])
+
+    def data_residual(self, x_u: np.ndarray) -> float:
+        """‖A x − b‖ in scaled units."""
+        return float(np.linalg.norm(self.A_u @ x_u - self.b))
+
+    def feasible(self, x: np.ndarray) -> bool:
+        x_u = x.ravel()[self.keep]
+        if self.nonneg and x_u.min(initial=0.0) < 0:
+            return False
+        scale = max(float(np.linalg.norm(self.b)), 1e-300)
+        if self.constraint == "equality":
+            return self.data_residual(x_u) <= 1e-9 * scale
+        if self.constraint == "ball":
+            return self.data_residual(x_u) <= self.eps * (1 + 1e-9) + 1e-12 * scale
+        return True
+
+    def embed(self, x_u: np.ndarray) -> np.ndarray:
+        x = np.zeros(self.n)
+        x[self.keep] = x_u
+        return x.reshape(self.shape)
+
+    def primal_candidate(self, v: np.ndarray) -> np.ndarray:
+        """A feasible point near the ADMM iterate ``v`` (pinned zero cells)."""
+        x_u = v.ravel()[self.keep].copy()
+        if self.constraint == "equality":
+            x_u = self.proj.project(x_u)
+            if self.nonneg:
+                # Alternating projections onto {A x = b} and {x >= 0}, ending on the
+                # bound; their residual is checked by feasible().
+                for _ in range(20):
+                    x_u = np.maximum(x_u, 0.0)
+                    if self.data_residual(x_u) <= 1e-10 * max(float(np.linalg.norm(self.b)),
+                                                             1e-300):
+                        break
+                    x_u = self.proj.project(x_u)
+                x_u = np.maximum(x_u, 0.0)
+            return self.embed(x_u)
+        if self.nonneg:
+            x_u = np.maximum(x_u, 0.0)
+        if self.constraint == "ball":
+            r = self.data_residual(x_u)
+            if r > self.eps:
+                # Pull toward the least-squares point x_ls (residual r_ls <= eps when
+                # the ball is feasible): the residual is convex along the segment.
+                if self._x_ls is None:
+                    self._x_ls = self.fit.least_norm(self.b)
+                    if self.nonneg:
+                        self._x_ls = np.maximum(self._x_ls, 0.0)
+                r_ls = self.data_residual(self._x_ls)
+                if r_ls < self.eps:
+                    lam = (r - self.eps) / (r - r_ls)
+                    lam = min(1.0, lam * (1 + 1e-9) + 1e-15)
+                    x_u = (1 - lam) * x_u + lam * self._x_ls
+        return self.embed(x_u)
+
+    # --------------------------------------------------------- certificates
+    def multipliers_from_field(self, z: np.ndarray, lam_v: np.ndarray) -> list[np.ndarray]:
+        """Candidate data multipliers y (scaled units) matched to the dual field.
+
+        ``Aᵀy`` fitted to ``Gᵀz``; with ``nonneg`` also to ADMM's data
+        multiplier ``-λ_v`` (there ``Gᵀz − Aᵀy`` is the bound's multiplier).
+        """
+        out = [self.fit.multiplier(grad_adjoint(z, self.periodic).ravel()[self.keep])]
+        if self.nonneg:
+            out.append(self.fit.multiplier(-lam_v.ravel()[self.keep]))
+        return out
+
+    def lower_bound(self, z: np.ndarray, y: np.ndarray, x_u: np.ndarray,
+                    repairer: Repairer | None = None, n_project: int = 0
+                    ) -> tuple[float, np.ndarray]:
+        """A certified lower bound on the optimum from an approximate dual pair."""
+        rep = repairer or self.repairer()
+        if rep.fft is not None:
+            # All cells unknown: Gᵀz sums to 0, so Aᵀy must too (the row sums ℓ of A).
+            ell = self.A_eff @ np.ones(self.A_eff.shape[1])
+            if self.nonneg:
+                shift = max(float(ell @ y), 0.0)
+            else:
+                shift = float(ell @ y)
+            y = y - shift * ell / max(float(ell @ ell), 1e-300)
+        cert = certify(z, y, A_u=self.A_eff, AT_u=self.AT_eff, repairer=rep,
+                       isotropic=self.isotropic, nonneg=self.nonneg, active=None,
+                       n_project=n_project)
+        yy = cert.y / cert.gamma
+        if self.constraint != "equality":
+            yy = self._complete_null(yy)
+        val = dual_value(yy, self.b_eff, self.constraint, self.eps or 0.0, self.mu or 1.0)
+        # Weak duality with a dual residual res: P >= D - ‖res‖∞ ‖f‖₁.
+        val -= cert.infeasibility / cert.gamma * float(np.abs(x_u).sum())
+        self._last_z = cert.z / cert.gamma
+        return val, yy
+
+    def _complete_null(self, y: np.ndarray) -> np.ndarray:
+        """Best dual-objective component of y in null(Aᵀ) (free: Aᵀy is unchanged).
+
+        Rows that are empty or dependent leave part of y undetermined by the
+        field; the ball / penalty dual objective is maximised over it in closed form.
+        """
+        if not self.fit.direct:
+            return y
+        if self._pn_b is None:
+            self._pn_b = self.fit.null_part(self.b)
+        pnb = self._pn_b
+        beta = float(np.linalg.norm(pnb))
+        if beta <= 1e-12 * max(float(np.linalg.norm(self.b)), 1e-300):
+            return y
+        y_r = y - self.fit.null_part(y)
+        if self.constraint == "penalty":
+            return y_r + self.mu * pnb
+        r = float(np.linalg.norm(y_r))
+        if self.eps <= beta:
+            return y_r
+        t = beta * r / math.sqrt(self.eps**2 - beta**2)
+        return y_r + (t / beta) * pnb
+
+    # ------------------------------------------------------------------ run
+    def run(self, *, x0, max_iter, callback):
+        ny, nx = self.shape
+        periodic, iso = self.periodic, self.isotropic
+        shrink = shrink_iso if iso else shrink_aniso
+        keep = self.keep
+        zero = self.zero_flat.reshape(self.shape)
+        eq = self.constraint == "equality"
+        has_p = self.nonneg
+
+        # Initial point: the least-norm data fit (the paper's α⁰ of Algorithm 2) or x0.
+        if x0 is None:
+            if eq:
+                v_u = self.proj.project(np.zeros(keep.size))
+            else:
+                v_u, _ = self.proj.project(np.zeros(keep.size), self.b)
+            f = self.embed(v_u)
+        else:
+            f = np.where(zero, 0.0, x0)
+        scale_f = max(float(np.abs(f).max(initial=0.0)), 1e-12)
+        w = grad(f, periodic)
+        v = f.copy()
+        p = np.maximum(f, 0.0) if has_p else None
+        uw = np.zeros_like(w)
+        uv = np.zeros_like(f)
+        up = np.zeros_like(f) if has_p else None
+        t = self.A_u @ f.ravel()[keep] if not eq else None
+        s = t.copy() if not eq else None
+        ut = np.zeros_like(t) if not eq else None
+        if x0 is not None:
+            # A warm start carries no multipliers: estimate them from the subgradient.
+            # Differences at rounding level (a solver's optimum) count as zero.
+            g0 = np.where(np.abs(w) > 1e-7 * max(float(np.abs(w).max(initial=0.0)), 1e-300),
+                          w, 0.0)
+            w = g0
+            # The multipliers consistent with x0 (FISTA on the free part of ∂TV(x0)).
+            z0, _ = dual_field(self, f)
+        rho = 1.0 / scale_f  # differences of a map of amplitude scale_f, duals in [-1, 1]
+        sigma = rho * _SIGMA_RATIO
+        if x0 is not None:
+            uw = z0 / rho
+
+        hist = {k: [] for k in ("iteration", "objective", "primal_residual", "dual_residual",
+                                "rho", "gap")}
+        best = {"x": self.primal_candidate(v), "obj": math.inf, "lb": -math.inf, "gap": math.inf,
+                "polished": False, "y": None}
+        best["obj"] = self.objective(best["x"]) if self.feasible(best["x"]) else math.inf
+        converged = False
+        it = 0
+        if x0 is not None:
+            # A warm start at the optimum is certified before any iteration.
+            self._check(best, v=v, z=rho * uw, lam_v=sigma * uv, w=w, do_polish=not iso)
+            converged = best["gap"] <= self.tol
+        if converged:
+            max_iter = 0
+        next_polish = 0
+        for it in range(1, max_iter + 1):
+            # ---- block 1: f (and s for ball / penalty)
+            rhs = rho * grad_adjoint(w - uw, periodic) + sigma * (v - uv)
+            c = sigma
+            if has_p:
+                rhs += sigma * (p - up)
+                c = 2 * sigma
+            f = self.lap.solve(rhs, rho, c)
+            if not eq:
+                q = t - ut
+                if self.constraint == "penalty":
+                    s = (self.mu * self.b + sigma * q) / (self.mu + sigma)
+                else:
+                    d = q - self.b
+                    nd = float(np.linalg.norm(d))
+                    s = self.b + d * (self.eps / nd) if nd > self.eps else q
+            # ---- block 2 with over-relaxation
+            g = grad(f, periodic)
+            gr = _RELAX * g + (1 - _RELAX) * w
+            fr_v = _RELAX * f + (1 - _RELAX) * v
+            w_old, v_old = w, v
+            w = shrink(gr + uw, 1.0 / rho)
+            qv = (fr_v + uv).ravel()[keep]
+            if eq:
+                v_u = self.proj.project(qv)
+            else:
+                sr = _RELAX * s + (1 - _RELAX) * t
+                v_u, t_new = self.proj.project(qv, sr + ut)
+                t_old = t
+                t = t_new
+            v = self.embed(v_u)
+            uw += gr - w
+            uv += fr_v - v
+            if has_p:
+                fr_p = _RELAX * f + (1 - _RELAX) * p
+                p_old = p
+                p = np.maximum(fr_p + up, 0.0)
+                up += fr_p - p
+            if not eq:
+                ut += sr - t
+            # ---- residuals (Boyd et al. §3.3)
+            r_pri2 = float(np.sum((g - w) ** 2) + np.sum((f - v) ** 2))
+            dual_vec = rho * grad_adjoint(w - w_old, periodic) + sigma * (v - v_old)
+            if has_p:
+                r_pri2 += float(np.sum((f - p) ** 2))
+                dual_vec += sigma * (p - p_old)
+            r_dual2 = float(np.sum(dual_vec**2))
+            if not eq:
+                r_pri2 += float(np.sum((s - t) ** 2))
+                r_dual2 += float(np.sum((sigma * (t - t_old)) ** 2))
+            r_pri, r_dual = math.sqrt(r_pri2), math.sqrt(r_dual2)
+            hist["iteration"].append(it)
+            hist["objective"].append(tv_value(g, iso) + self.data_term(f.ravel()[keep]))
+            hist["primal_residual"].append(r_pri)
+            hist["dual_residual"].append(r_dual)
+            hist["rho"].append(rho)
+            gap_now = math.nan
+
+            if it % _CHECK_EVERY == 0 or it == max_iter:
+                if it >= next_polish:
+                    # Back off geometrically while the face is not identified, so that
+                    # polishing costs a bounded fraction of the run.
+                    next_polish = it + max(_CHECK_EVERY, int(0.25 * it))
+                    self._check(best, v=v, z=rho * uw, lam_v=sigma * uv, w=w, do_polish=True)
+                else:
+                    self._check(best, v=v, z=rho * uw, lam_v=sigma * uv, w=w, do_polish=False)
+                gap_now = best["gap"]
+                if best["gap"] <= self.tol:
+                    converged = True
+            hist["gap"].append(gap_now)
+            if callback is not None:
+                callback(it, v.copy())
+            if converged:
+                break
+            # ---- residual balancing
+            if it % _BALANCE_EVERY == 0:
+                nw = max(math.sqrt(float(np.sum(g**2))), float(np.linalg.norm(w)), 1e-300)
+                nu = max(float(np.linalg.norm(rho * uw)), 1e-300)
+                ratio = (r_pri / nw) / max(r_dual / nu, 1e-300)
+                if ratio > 5.0 or ratio < 0.2:
+                    factor = min(max(math.sqrt(ratio), 0.1), 10.0)
+                    rho *= factor
+                    sigma *= factor
+                    uw /= factor
+                    uv /= factor
+                    if has_p:
+                        up /= factor
+                    if not eq:
+                        ut /= factor
+        x = best["x"]
+        if not math.isfinite(best["obj"]):
+            x = self.primal_candidate(v)
+        objective = self.objective(x)
+        x_u = x.ravel()[keep]
+        info = {
+            "gap": best["gap"],
+            "lower_bound": best["lb"] if math.isfinite(best["lb"]) else math.nan,
+            "residual": self.data_residual(x_u) * self.a_scale,
+            "polished": best["polished"],
+            "y": None if best["y"] is None else self._y_original(best["y"]),
+            "dropped_rows": int(getattr(self.proj, "n_dropped", 0)),
+            "rho": rho,
+        }
+        history = pd.DataFrame(hist)
+        return {"x": x, "objective": objective, "n_iter": it, "converged": converged,
+                "gap": best["gap"], "history": history, "info": info, "z": best.get("z"),
+                "y_scaled": best["y"], "lower_bound": best["lb"]}
+
+    def _check(self, best, *, v, z, lam_v, w, do_polish) -> None:
+        """Certificate at the ADMM iterate, then (anisotropic) the polished face."""
+        x = self.primal_candidate(v)
+        x_u = x.ravel()[self.keep]
+        if self.feasible(x):
+            obj = self.objective(x)
+            for y in self.multipliers_from_field(z, lam_v):
+                lb, yy = self.lower_bound(z, y, x_u)
+                self._update_best(best, x, obj, lb, yy, polished=False, z=self._last_z)
+        if do_polish and not self.isotropic:
+            pol = polish(self, w=w, z=z, v=v, best_objective=best["obj"])
+            if pol is not None:
+                self._update_best(best, pol["x"], pol["objective"], pol["lower_bound"],
+                                  pol["y"], polished=True, z=pol["z"])
+
+    def _y_original(self, y: np.ndarray) -> np.ndarray:
+        """A multiplier of the scaled rows back in the units of ``b`` (all rows)."""
+        y = y / self.a_scale
+        if self.constraint == "equality":
+            return self.proj.expand(y)
+        return y
+
+    def _update_best(self, best, x, obj, lb, y, *, polished, z=None):
+        if not math.isfinite(obj):
+            return
+        lb_best = max(best["lb"], lb)
+        if obj < best["obj"] or not math.isfinite(best["obj"]):
+            best.update(x=x, obj=obj, polished=polished)
+        if lb >= best["lb"]:
+            best["y"] = y
+            best["z"] = z
+        best["lb"] = lb_best
+        best["gap"] = max(best["obj"] - best["lb"], 0.0) / max(abs(best["obj"]), 1e-12)
+
+
+class _CallableModule(types.ModuleType):
+    """Let ``seethrough.solvers.tv(...)`` work once this module shadows the function.
+
+    Importing the submodule ``seethrough.solvers.tv`` sets the package
+    attribute ``tv`` to this module, hiding the lazily exported function of
+    the same name; calling the module calls :func:`tv`.
+    """
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Solution:
+        return tv(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule

@@ -1,0 +1,362 @@
+"""Tests of the fast BCS solver (seethrough.solvers.bcs, Sec. IV, Eqs. 8-15, Algorithm 1).
+
+The reference is a plain dense implementation written here: S from its
+definition (pairwise distances), Eq. 11 with dense inverses, Eq. 15 and the
+MacKay / Tipping rule in a textbook loop.  The fast solver must agree with it
+to 1e-6 relative.  ``formulations.bcs_map`` (cvxpy) gives a second, independent
+check of α̂ at the final hyper-parameters.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from scipy.spatial.distance import cdist
+
+from seethrough import BCSSolution, ConvergenceWarning
+from seethrough.grid import Grid
+from seethrough.solvers import bcs as bcs_module
+from seethrough.solvers.bcs import bcs, posterior
+
+RTOL = 1e-6  # the brief's agreement; the textbook's dense inverses are accurate to ~1e-9 here
+
+
+# --------------------------------------------------------------------------- the textbook
+
+
+def dense_S(grid: Grid, zeta: float, cells: np.ndarray) -> np.ndarray:
+    c = grid.centers()[cells]
+    return np.exp(-cdist(c, c) / zeta)
+
+
+def textbook_posterior(A, y, S, sigma, sigma0):
+    """Eq. 11: α̂ = Σ Aᵀy/σ₀², Σ = (AᵀA/σ₀² + R⁻¹)⁻¹; σ₀ = 0: its limit with the pseudo-inverse."""
+    R = np.outer(sigma, sigma) * S
+    if sigma0 > 0:
+        Sigma = np.linalg.inv(A.T @ A / sigma0**2 + np.linalg.inv(R))
+        return Sigma @ A.T @ y / sigma0**2, Sigma
+    Cp = np.linalg.pinv(A @ R @ A.T, hermitian=True)
+    return R @ A.T @ Cp @ y, R - R @ A.T @ Cp @ A @ R
+
+
+def textbook_bcs(A, y, S, *, sigma0, sigma_cell, update, tol, max_iter):
+    """Algorithm 1's loop with Eq. 15 (``em``) or MacKay's rule (``fast``), dense."""
+    m, n = A.shape
+    sigma, s0 = np.full(n, sigma_cell), sigma0
+    scale = np.trace(A @ (np.outer(sigma, sigma) * S) @ A.T) / m
+    for it in range(max_iter):
+        mean, Sigma = textbook_posterior(A, y, S, sigma, s0)
+        d = np.diag(Sigma)
+        resid2 = np.sum((y - A @ mean) ** 2)
+        if update == "em":
+            s0_sq = (np.trace(A @ Sigma @ A.T) + resid2) / m
+            new = np.sqrt(d + mean**2)
+        else:
+            gamma = 1 - d / sigma**2
+            R = np.outer(sigma, sigma) * S
+            dof = m - (n - np.trace(np.linalg.solve(R, Sigma)))  # m − Σγ for the correlated R
+            new = np.abs(mean) / np.sqrt(gamma)
+            s0_sq = resid2 / dof if s0 > 0 else 0.0
+        if s0 == 0:
+            # In exact arithmetic the update is 0 (the data are interpolated and the
+            # posterior has no variance along the measured directions): check the
+            # computed value is rounding, then take the exact 0.
+            assert s0_sq < 1e-10 * scale
+            s0_sq = 0.0
+        change = np.max(np.abs(np.log(new / sigma)))
+        out = {"x": mean, "variance": d, "sigma": sigma, "sigma0": s0, "n_iter": it + 1}
+        sigma, s0 = new, np.sqrt(s0_sq)
+        if change < tol:
+            return out | {"converged": True}
+    return out | {"converged": False}
+
+
+def instance(seed, shape=(8, 9), m=30, resolution=0.5, noise=0.0, zero_fraction=0.0):
+    """A random well-conditioned problem: dense-ish positive A (every cell seen), sparse α."""
+    rng = np.random.default_rng(seed)
+    g = Grid(shape, resolution=resolution)
+    A = rng.random((m, g.n)) * (rng.random((m, g.n)) < 0.35)
+    A[:, A.sum(0) == 0] = 0.1  # every cell crossed by some ray
+    zero = rng.random(shape) < zero_fraction if zero_fraction else None
+    alpha = (rng.random(g.n) < 0.2) * (1 + rng.random(g.n))
+    if zero is not None:
+        alpha[zero.ravel()] = 0.0
+    y = A @ alpha + noise * rng.standard_normal(m)
+    unknown = np.arange(g.n) if zero is None else np.flatnonzero(~zero.ravel())
+    return g, A, y, zero, unknown
+
+
+def embed(values, g, unknown):
+    out = np.zeros(g.n)
+    out[unknown] = values
+    return out.reshape(g.shape)
+
+
+# --------------------------------------------------------------------------- the loop
+
+
+CASES = [
+    # (update, sigma0, zero_fraction, max_iter): measurement space (m < n_u) and cell
+    # space (m > n_u, through the zero mask) — noiseless σ₀ = 0 and noisy σ₀ > 0.
+    ("em", 0.0, 0.0, 12),
+    ("em", 0.1, 0.0, 12),
+    ("em", 0.0, 0.3, 12),
+    ("em", 0.1, 0.7, 12),
+    ("fast", 0.0, 0.0, 4),
+    ("fast", 0.1, 0.0, 4),
+    ("fast", 0.0, 0.3, 4),
+    ("fast", 0.1, 0.7, 4),
+]
+
+
+@pytest.mark.parametrize(("update", "sigma0", "zero_fraction", "max_iter"), CASES)
+def test_matches_textbook_loop(update, sigma0, zero_fraction, max_iter):
+    g, A, y, zero, unknown = instance(10, noise=0.1 if sigma0 else 0.0,
+                                      zero_fraction=zero_fraction)
+    zeta = 0.6
+    ref = textbook_bcs(A[:, unknown], y, dense_S(g, zeta, unknown), sigma0=sigma0,
+                       sigma_cell=1.0, update=update, tol=1e-3, max_iter=max_iter)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sol = bcs(sp.csr_array(A), y, g, zeta=zeta, sigma0=sigma0, sigma_cell=1.0,
+                  update=update, tol=1e-3, max_iter=max_iter, zero=zero)
+    assert isinstance(sol, BCSSolution)
+    assert sol.info["n_pruned"] == 0  # the textbook does not prune: compare like with like
+    expected_form = "cell" if unknown.size < A.shape[0] else "measurement"
+    assert set(sol.history["form"]) == {expected_form}
+    assert sol.n_iter == ref["n_iter"]
+    assert (sol.status == "optimal") == ref["converged"]
+    warned = any(issubclass(w.category, ConvergenceWarning) for w in caught)
+    assert warned == (sol.status == "max_iter")
+    scale = np.abs(ref["x"]).max()
+    np.testing.assert_allclose(sol.x, embed(ref["x"], g, unknown), rtol=RTOL, atol=RTOL * scale)
+    np.testing.assert_allclose(sol.variance, embed(ref["variance"], g, unknown), rtol=RTOL,
+                               atol=RTOL * ref["variance"].max())
+    np.testing.assert_allclose(sol.sigma, embed(ref["sigma"], g, unknown), rtol=RTOL,
+                               atol=RTOL * ref["sigma"].max())
+    assert sol.sigma0 == pytest.approx(ref["sigma0"], rel=RTOL, abs=1e-12)
+    if zero is not None:
+        assert np.all(sol.x[zero] == 0) and np.all(sol.variance[zero] == 0)
+
+
+@pytest.mark.parametrize("update", ["em", "fast"])
+def test_converges_like_textbook_and_history(update):
+    # Overdetermined and noisy (cell space): every σ_k settles, so the stopping rule is met.
+    g, A, y, _, unknown = instance(13, shape=(4, 5), m=40, noise=0.3)
+    ref = textbook_bcs(A, y, dense_S(g, 0.5, unknown), sigma0=0.2, sigma_cell=1.0,
+                       update=update, tol=1e-3, max_iter=400)
+    assert ref["converged"]
+    sol = bcs(A, y, g, zeta=0.5, sigma0=0.2, update=update, tol=1e-3, max_iter=400)
+    assert sol.status == "optimal" and sol.n_iter == ref["n_iter"]
+    np.testing.assert_allclose(sol.x.ravel(), ref["x"], rtol=RTOL,
+                               atol=RTOL * np.abs(ref["x"]).max())
+    assert sol.sigma0 == pytest.approx(ref["sigma0"], rel=RTOL)
+    h = sol.history
+    assert list(h["iteration"]) == list(range(sol.n_iter))
+    assert h["max_log_change"].iloc[-1] < 1e-3 <= h["max_log_change"].iloc[-2]
+    # log-evidence of the first iteration against log N(y; 0, σ₀²I + ARAᵀ) written out.
+    C = 0.04 * np.eye(A.shape[0]) + A @ dense_S(g, 0.5, unknown) @ A.T
+    _, logdet = np.linalg.slogdet(C)
+    expected = -0.5 * (y @ np.linalg.solve(C, y) + logdet + len(y) * np.log(2 * np.pi))
+    assert h["log_evidence"].iloc[0] == pytest.approx(expected, rel=1e-10)
+    assert h["sigma0"].iloc[0] == 0.2
+
+
+def test_sparsest_solution_analytic():
+    # Two rays over three cells, y = (1, 1): the sparsest α with Aα = y is (0, 1, 0); the
+    # noiseless SBL iteration prunes the outer cells and keeps the middle one.
+    sol = bcs(np.array([[1.0, 1.0, 0.0], [0.0, 1.0, 1.0]]), [1.0, 1.0], (1, 3), zeta=0.2,
+              max_iter=500)
+    assert sol.status == "optimal"
+    np.testing.assert_allclose(sol.x.ravel(), [0.0, 1.0, 0.0], atol=1e-6)
+    assert sol.sigma0 == 0.0
+    assert sol.sigma[0, [0, 2]].max() < 1e-6 * sol.sigma[0, 1]
+
+
+# --------------------------------------------------------------------------- cvxpy cross-check
+
+
+@pytest.mark.parametrize(("sigma0", "zero_fraction"), [(0.0, 0.0), (0.1, 0.3)])
+def test_bcs_map_at_final_hyperparameters(sigma0, zero_fraction):
+    formulations = pytest.importorskip("formulations")
+    g, A, y, zero, _ = instance(12, noise=0.1 if sigma0 else 0.0, zero_fraction=zero_fraction)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        sol = bcs(A, y, g, zeta=0.6, sigma0=sigma0, max_iter=5, zero=zero)
+    ref = formulations.bcs_map(A, y, g, zeta=0.6, sigma=sol.sigma, sigma0=sol.sigma0, zero=zero)
+    assert ref.status == "optimal"
+    # Clarabel solves to a relative gap of ~1e-8; α̂ is then accurate to ~1e-5 relative.
+    np.testing.assert_allclose(sol.x, ref.x, rtol=0, atol=1e-5 * np.abs(ref.x).max())
+    assert sol.objective == pytest.approx(ref.objective, rel=1e-5)
+
+
+# --------------------------------------------------------------------------- posterior()
+
+
+@pytest.mark.parametrize("form", ["auto", "measurement", "cell"])
+@pytest.mark.parametrize("sigma0", [0.0, 0.3])
+@pytest.mark.parametrize("zero_fraction", [0.0, 0.4])
+def test_posterior_matches_closed_form(form, sigma0, zero_fraction):
+    g, A, y, zero, unknown = instance(13, zero_fraction=zero_fraction, noise=0.3 * (sigma0 > 0))
+    rng = np.random.default_rng(0)
+    sigma = np.exp(0.4 * rng.standard_normal(g.shape))
+    su = sigma.ravel()[unknown]
+    mean_ref, Sigma_ref = textbook_posterior(A[:, unknown], y, dense_S(g, 0.7, unknown), su,
+                                             sigma0)
+    mean, var = bcs_module.posterior(A, y, g, zeta=0.7, sigma0=sigma0, sigma=sigma, zero=zero,
+                                     form=form)
+    np.testing.assert_allclose(mean, embed(mean_ref, g, unknown), rtol=1e-9,
+                               atol=1e-9 * np.abs(mean_ref).max())  # both exact: rounding only
+    np.testing.assert_allclose(var, embed(np.diag(Sigma_ref), g, unknown), rtol=1e-9,
+                               atol=1e-9 * np.diag(Sigma_ref).max())
+
+
+@pytest.mark.parametrize(("method", "tol", "zeta"), [("fft", 0.0, 2.0), ("sparse", 1e-12, 0.3),
+                                                     ("auto", 0.0, 0.8), ("auto", 1e-12, 0.2)])
+def test_posterior_large_grid_paths(method, tol, zeta):
+    # 36 × 36 = 1296 cells > DENSE_MAX: S is applied by FFT or truncated, never formed.
+    rng = np.random.default_rng(14)
+    g = Grid((36, 36))
+    m = 50
+    A = sp.random_array((m, g.n), density=0.05, random_state=rng, format="csr")
+    y = A @ (rng.random(g.n) < 0.1)
+    sigma = np.exp(0.3 * rng.standard_normal(g.shape))
+    for sigma0 in (0.0, 0.2):
+        mean_ref, Sigma_ref = textbook_posterior(A.toarray(), y, dense_S(g, zeta, np.arange(g.n)),
+                                                 sigma.ravel(), sigma0)
+        mean, var = posterior(A, y, g, zeta=zeta, sigma0=sigma0, sigma=sigma,
+                              correlation_method=method, correlation_tol=tol)
+        # FFT: rounding; truncation: bound 1e-12 on ‖S − Ŝ‖ times a moderate condition number.
+        np.testing.assert_allclose(mean.ravel(), mean_ref, rtol=0,
+                                   atol=1e-8 * np.abs(mean_ref).max())
+        np.testing.assert_allclose(var.ravel(), np.diag(Sigma_ref), rtol=0,
+                                   atol=1e-8 * np.diag(Sigma_ref).max())
+
+
+def test_noiseless_limit_with_dead_and_repeated_rays():
+    # A ray that meets no cell and a repeated ray make ARAᵀ singular: the noiseless MAP is
+    # RAᵀ(ARAᵀ)⁺y (pseudo-inverse), and σ₀ stays 0 for consistent data.
+    g, A, y, _, unknown = instance(15, m=20)
+    A = np.vstack([A, np.zeros(g.n), A[3]])
+    y = np.concatenate([y, [0.0], [y[3]]])
+    mean_ref, Sigma_ref = textbook_posterior(A, y, dense_S(g, 0.6, unknown), np.ones(g.n), 0.0)
+    mean, var = posterior(A, y, g, zeta=0.6, sigma0=0.0, sigma=1.0)
+    np.testing.assert_allclose(mean.ravel(), mean_ref, rtol=0, atol=1e-9 * np.abs(mean_ref).max())
+    np.testing.assert_allclose(var.ravel(), np.diag(Sigma_ref), rtol=0, atol=1e-9)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        sol = bcs(A, y, g, zeta=0.6, max_iter=3)
+    assert (sol.history["rank"] == 20).all()  # the two redundant rays are left out
+    assert sol.info["sigma0_next"] < 1e-6  # rounding of the repeated ray only
+
+
+def test_all_cells_fixed():
+    # No unknown cell: α̂ = 0, Σ = 0, and EM's σ₀ update is the residual ‖y‖²/m (Eq. 15).
+    g, A, y, _, _ = instance(16, shape=(3, 3), m=4)
+    zero = np.ones((3, 3), bool)
+    mean, var = posterior(A, y, g, zeta=1.0, sigma0=0.5, sigma=1.0, zero=zero)
+    assert np.all(mean == 0) and np.all(var == 0)
+    sol = bcs(A, y, g, zeta=1.0, sigma0=0.5, zero=zero)
+    assert sol.status == "optimal" and np.all(sol.x == 0)
+    assert sol.info["sigma0_next"] == pytest.approx(np.sqrt(y @ y / 4), rel=1e-12)
+
+
+# --------------------------------------------------------------------------- arguments
+
+
+def _args():
+    g, A, y, _, _ = instance(17, shape=(3, 4), m=5)
+    return A, y, g
+
+
+@pytest.mark.parametrize(("name", "kwargs"), [
+    ("zeta", {"zeta": 0.0}),
+    ("zeta", {"zeta": -1.0}),
+    ("sigma0", {"sigma0": -0.1}),
+    ("sigma_cell", {"sigma_cell": 0.0}),
+    ("sigma_cell", {"sigma_cell": np.ones((2, 2))}),
+    ("update", {"update": "newton"}),
+    ("tol", {"tol": 0.0}),
+    ("max_iter", {"max_iter": 0}),
+    ("zero", {"zero": np.ones((4, 3), bool)}),
+    ("correlation_method", {"correlation_method": "toeplitz"}),
+    ("correlation_tol", {"correlation_tol": -1.0}),
+    ("form", {"form": "both"}),
+])
+def test_bad_arguments(name, kwargs):
+    A, y, g = _args()
+    opts = {"zeta": 0.5} | kwargs
+    with pytest.raises(ValueError, match=name):
+        bcs(A, y, g, **opts)
+
+
+def test_bad_data():
+    A, y, g = _args()
+    with pytest.raises(ValueError, match="y"):
+        bcs(A, y[:-1], g, zeta=0.5)
+    with pytest.raises(ValueError, match="A"):
+        bcs(A[:, :-1], y, g, zeta=0.5)
+    with pytest.raises(ValueError, match="sigma"):
+        posterior(A, y, g, zeta=0.5, sigma0=0.0, sigma=-np.ones(g.shape))
+    with pytest.raises(ValueError, match="zeta"):
+        posterior(A, y, g, zeta=0.0, sigma0=0.0, sigma=1.0)
+
+
+def test_max_iter_status_and_warning():
+    A, y, g = _args()
+    with pytest.warns(ConvergenceWarning, match="max_iter=2"):
+        sol = bcs(A, y, g, zeta=0.5, max_iter=2)
+    assert sol.status == "max_iter" and sol.n_iter == 2 and sol.usable
+
+
+def test_module_and_function_expose_posterior():
+    import seethrough.solvers as solvers
+
+    assert solvers.bcs.posterior is posterior
+    assert bcs.posterior is posterior
+    A, y, g = _args()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        via_module = solvers.bcs(A, y, g, zeta=0.5, max_iter=3)
+        direct = bcs(A, y, g, zeta=0.5, max_iter=3)
+    np.testing.assert_array_equal(via_module.x, direct.x)
+
+
+@pytest.mark.parametrize("sigma0", [0.0, 0.2])
+def test_repeated_rays_with_factor(sigma0):
+    # A ray repeated with a factor (the same cells, proportional lengths: two rays clipping
+    # one corner cell) is left out of C; the posterior must still be Eq. 11 with all rays.
+    g, A, y, _, unknown = instance(18, m=20, noise=0.1)
+    A = np.vstack([A, 2.5 * A[4], A[7]])
+    y = np.concatenate([y, [2.5 * y[4] + 0.05], [y[7] - 0.03]])
+    rng = np.random.default_rng(1)
+    sigma = np.exp(0.3 * rng.standard_normal(g.n))
+    S = dense_S(g, 0.6, unknown)
+    if sigma0 > 0:
+        ref_mean, ref_Sigma = textbook_posterior(A, y, S, sigma, sigma0)
+        mean, var = posterior(A, y, g, zeta=0.6, sigma0=sigma0, sigma=sigma.reshape(g.shape))
+        np.testing.assert_allclose(mean.ravel(), ref_mean, rtol=0,
+                                   atol=1e-9 * np.abs(ref_mean).max())
+        np.testing.assert_allclose(var.ravel(), np.diag(ref_Sigma), rtol=0, atol=1e-9)
+    # Eq. 15's σ₀ update against the textbook (noisy: the repeats disagree with their rays).
+    ref = textbook_bcs(A, y, S, sigma0=max(sigma0, 1e-300), sigma_cell=1.0, update="em",
+                       tol=1e-3, max_iter=1) if sigma0 > 0 else None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        sol = bcs(A, y, g, zeta=0.6, sigma0=sigma0, max_iter=1)
+    if ref is not None:
+        R = S
+        C = sigma0**2 * np.eye(len(y)) + A @ R @ A.T
+        mu = R @ A.T @ np.linalg.solve(C, y)
+        Sig = R - R @ A.T @ np.linalg.solve(C, A @ R)
+        s0 = np.sqrt((np.trace(A @ Sig @ A.T) + np.sum((y - A @ mu) ** 2)) / len(y))
+        assert sol.info["sigma0_next"] == pytest.approx(s0, rel=1e-8)
+    else:
+        # σ₀ = 0: the kept rays are interpolated; the repeats' mismatch is the residual.
+        mu = sol.x.ravel()
+        expected = np.sqrt(np.sum((y - A @ mu) ** 2) / len(y))
+        assert sol.info["sigma0_next"] == pytest.approx(expected, rel=1e-8)
+        assert expected > 0.01

@@ -1,0 +1,280 @@
+"""The fast TV solver against the cvxpy optima (reference/ and fresh instances)."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from seethrough import ConvergenceWarning, Grid
+from seethrough.solution import INFEASIBLE, MAX_ITER, OPTIMAL, USABLE_STATUSES
+from seethrough.solvers import tv
+
+formulations = pytest.importorskip("formulations")
+reference = pytest.importorskip("formulations.reference")
+
+# Objective agreement demanded by the issue: 1e-4 relative to the stored cvxpy optimum
+# (Clarabel at 1e-9 gap, so the reference itself is far more accurate than this).
+OBJ_RTOL = 1e-4
+# Data residual of an "equality" solution relative to ‖b‖: a certified solution ends on
+# an exact projection / the polished face, so only rounding remains (1e-6 leaves room
+# for the alternating projections used with nonneg).  An uncertified one (status
+# "max_iter", warned) carries ADMM's consensus error: 1e-4, the accuracy asked of the
+# objective.
+EQ_RTOL = 1e-6
+EQ_RTOL_UNCERTIFIED = 1e-4
+
+# Quick mode: every norm, constraint and boundary, and the zero / nonneg options, on the
+# 16 x 16 problems, leaving out the variants that take ADMM thousands of iterations
+# (anisotropic penalty, nonneg with ball / penalty / isotropic equality); --full runs all.
+QUICK = {
+    "fig13-16-random-noisy": [
+        f"{n}-{c}-{b}{z}" for n in ("anisotropic", "isotropic") for c in ("ball", "penalty")
+        for b in ("periodic", "neumann") for z in ("", "-zero")
+        if not (n == "anisotropic" and c == "penalty" and b == "periodic")
+    ] + ["anisotropic-equality-periodic"],
+    "fig13-16-coordinated-noiseless": [
+        f"{n}-equality-{b}{z}" for n in ("anisotropic", "isotropic")
+        for b in ("periodic", "neumann") for z in ("", "-zero")
+    ] + ["anisotropic-equality-periodic-nonneg", "isotropic-ball-periodic",
+         "isotropic-penalty-neumann", "anisotropic-ball-neumann-zero"],
+}
+
+
+def _problems(full: bool) -> list[str]:
+    names = reference.list_problems()
+    return names if full else [n for n in names if n in QUICK]
+
+
+def _tv_keys(ref, full: bool) -> list[str]:
+    keys = [k for k in ref.solutions if not k.startswith("bcs")]
+    return keys if full else [k for k in keys if k in QUICK[ref.name]]
+
+
+def _check_against(ref_sol, out, A, b, *, kwargs) -> None:
+    assert out.status in USABLE_STATUSES, out.info
+    obj_ref = ref_sol.objective
+    assert abs(out.objective - obj_ref) <= OBJ_RTOL * max(abs(obj_ref), 1.0), (
+        out.objective, obj_ref, out.status, out.info.get("gap"))
+    x = out.x
+    r = float(np.linalg.norm(A @ x.ravel() - b))
+    if kwargs.get("constraint") == "equality":
+        rtol = EQ_RTOL if out.status == OPTIMAL else EQ_RTOL_UNCERTIFIED
+        assert r <= rtol * max(np.linalg.norm(b), 1.0)
+    elif kwargs.get("constraint") == "ball":
+        assert r <= kwargs["eps"] * (1 + 1e-6) + 1e-9  # the ball, to rounding
+    if kwargs.get("zero") is not None:
+        assert np.all(x[np.asarray(kwargs["zero"], dtype=bool)] == 0.0)
+    if kwargs.get("nonneg"):
+        assert x.min() >= 0.0
+    # The reported objective is the objective of x, recomputed independently.
+    tv_x = formulations.tv_value(x, norm=kwargs.get("norm", "anisotropic"),
+                                 boundary=kwargs.get("boundary", "periodic"))
+    if kwargs.get("constraint") == "penalty":
+        tv_x += kwargs["mu"] / 2 * r**2
+    assert out.objective == pytest.approx(tv_x, rel=1e-9)
+
+
+@pytest.mark.slow
+def test_reference_problems(full, repo_root) -> None:
+    """Every TV variant of every stored problem (quick mode: the 16 x 16 ones)."""
+    failures = []
+    for name in _problems(full):
+        ref = reference.load(name)
+        for key in _tv_keys(ref, full):
+            sol = ref.solutions[key]
+            kwargs = dict(sol.kwargs)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", ConvergenceWarning)
+                out = tv(ref.A, ref.b, ref.grid, tol=1e-6, max_iter=20000, **kwargs)
+            if sol.status == INFEASIBLE:
+                if out.status != INFEASIBLE:
+                    failures.append((name, key, "expected infeasible", out.status))
+                continue
+            try:
+                _check_against(sol, out, ref.A, ref.b, kwargs=kwargs)
+            except AssertionError as err:
+                failures.append((name, key, str(err)[:200]))
+    assert not failures, failures
+
+
+def _local_rays(shape, m, rng):
+    """Random chords between two different sides of the grid (a small local generator)."""
+    ny, nx = shape
+    sides = rng.permuted(np.tile(np.arange(4), (m, 1)), axis=1)[:, :2]
+    u = rng.random((m, 2))
+
+    def point(side, t):
+        return np.select(
+            [side[:, None] == 0, side[:, None] == 1, side[:, None] == 2],
+            [np.c_[t * nx, np.zeros(m)], np.c_[np.full(m, nx), t * ny],
+             np.c_[t * nx, np.full(m, ny)]],
+            np.c_[np.zeros(m), t * ny],
+        )
+
+    return point(sides[:, 0], u[:, 0]), point(sides[:, 1], u[:, 1])
+
+
+def _instance(seed: int, ny: int, nx: int, rate: float):
+    from seethrough.rays import ray_matrix
+
+    rng = np.random.default_rng(seed)
+    grid = Grid((ny, nx))
+    m = max(3, int(rate * ny * nx))
+    tx, rx = _local_rays((ny, nx), m, rng)
+    A = ray_matrix(grid, tx, rx)
+    alpha = np.zeros((ny, nx))
+    y0, x0 = rng.integers(0, ny - 2), rng.integers(0, nx - 2)
+    alpha[y0 : y0 + rng.integers(2, ny - y0 + 1), x0 : x0 + rng.integers(2, nx - x0 + 1)] = 1.0
+    return grid, A, alpha, rng
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 10_000),
+    ny=st.integers(6, 10),
+    nx=st.integers(6, 10),
+    norm=st.sampled_from(["anisotropic", "isotropic"]),
+    constraint=st.sampled_from(["equality", "ball", "penalty"]),
+    boundary=st.sampled_from(["periodic", "neumann"]),
+    use_zero=st.booleans(),
+)
+def test_agrees_with_formulations_on_random_instances(
+    seed, ny, nx, norm, constraint, boundary, use_zero
+) -> None:
+    grid, A, alpha, rng = _instance(seed, ny, nx, 0.4)
+    b = A @ alpha.ravel()
+    kwargs = {"norm": norm, "constraint": constraint, "boundary": boundary}
+    if constraint != "equality":
+        b = b + 0.05 * rng.standard_normal(b.size)
+        kwargs["eps" if constraint == "ball" else "mu"] = (
+            0.05 * np.sqrt(b.size) if constraint == "ball" else 100.0)
+    if use_zero:
+        zero = np.zeros((ny, nx), dtype=bool)
+        zero[0, :] = zero[:, 0] = True  # border cells never hold the block's first row...
+        zero &= alpha == 0
+        kwargs["zero"] = zero
+        if constraint == "equality":
+            b = A @ alpha.ravel()  # keep the equality system consistent
+    try:
+        ref = formulations.tv(A, b, grid, **kwargs)
+    except formulations.InfeasibleProblemError:
+        out = tv(A, b, grid, **kwargs)
+        assert out.status == INFEASIBLE
+        return
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        out = tv(A, b, grid, tol=1e-7, max_iter=20000, **kwargs)
+    _check_against(ref, out, A, b, kwargs=kwargs)
+
+
+def test_identity_rays_analytic() -> None:
+    # A = I: the only feasible map is b itself, TV known by hand (periodic, 2 x 2:
+    # each difference of [[0, 1], [1, 0]] is ±1, 8 of them).
+    out = tv(np.eye(4), [0.0, 1.0, 1.0, 0.0], (2, 2))
+    assert out.status == OPTIMAL
+    np.testing.assert_allclose(out.x, [[0, 1], [1, 0]], atol=1e-9)
+    assert out.objective == pytest.approx(8.0, rel=1e-12)
+    assert out.info["gap"] <= 1e-6
+
+
+def test_warm_start_from_optimum_converges_immediately() -> None:
+    ref = reference.load("fig13-16-coordinated-noiseless")
+    for key in ("anisotropic-equality-periodic", "anisotropic-penalty-periodic",
+                "anisotropic-ball-neumann-zero"):
+        sol = ref.solutions[key]
+        out = tv(ref.A, ref.b, ref.grid, x0=sol.x, tol=1e-6, **sol.kwargs)
+        assert out.status == OPTIMAL
+        # certified at x0 itself or at the first check (every 10 iterations)
+        assert out.n_iter <= 10, (key, out.n_iter)
+        assert abs(out.objective - sol.objective) <= OBJ_RTOL * abs(sol.objective)
+
+
+def test_max_iter_too_small_warns() -> None:
+    ref = reference.load("fig13-16-random-noisy")
+    sol = ref.solutions["isotropic-penalty-periodic"]
+    with pytest.warns(ConvergenceWarning, match="max_iter=3"):
+        out = tv(ref.A, ref.b, ref.grid, max_iter=3, **sol.kwargs)
+    assert out.status == MAX_ITER
+    assert out.n_iter == 3
+    assert len(out.history) == 3
+    assert list(out.history.columns[:4]) == [
+        "iteration", "objective", "primal_residual", "dual_residual"]
+
+
+def test_infeasible_equality_is_reported() -> None:
+    grid, A, alpha, _ = _instance(3, 8, 8, 0.3)
+    A = A.toarray()
+    A2 = np.vstack([A, A[:1]])  # a duplicate ray ...
+    b2 = np.concatenate([A @ alpha.ravel(), [A[0] @ alpha.ravel() + 1.0]])  # ... disagreeing
+    out = tv(A2, b2, grid)
+    assert out.status == INFEASIBLE
+    assert "ball" in out.info["message"]
+    with pytest.raises(formulations.InfeasibleProblemError):
+        formulations.tv(A2, b2, grid)  # the cvxpy ground truth agrees
+
+
+def test_duplicate_empty_and_zero_only_rays() -> None:
+    """Redundant rows change nothing: compare with cvxpy on the problem without them."""
+    grid, A, alpha, _ = _instance(5, 9, 9, 0.35)
+    A = A.toarray()
+    zero = np.zeros((9, 9), dtype=bool)
+    zero[0, :] = True
+    alpha[zero] = 0.0
+    ray_zero_only = np.zeros(81)
+    ray_zero_only[:9] = 0.4  # crosses only the zero row
+    A2 = np.vstack([A, A[:3], np.zeros((2, 81)), ray_zero_only, 2.0 * A[4]])
+    b2 = A2 @ alpha.ravel()
+    ref = formulations.tv(A, A @ alpha.ravel(), grid, zero=zero)
+    for norm in ("anisotropic", "isotropic"):
+        ref = formulations.tv(A, A @ alpha.ravel(), grid, zero=zero, norm=norm)
+        out = tv(A2, b2, grid, zero=zero, norm=norm)
+        assert out.status == OPTIMAL
+        _check_against(ref, out, A2, b2, kwargs={"zero": zero, "norm": norm,
+                                                  "constraint": "equality"})
+    # a zero-only ray that does see something: no solution
+    b3 = b2.copy()
+    b3[A.shape[0] + 5] = 1.0
+    assert tv(A2, b3, grid, zero=zero).status == INFEASIBLE
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"norm": "l1"}, "norm"),
+        ({"constraint": "exact"}, "constraint"),
+        ({"constraint": "ball"}, "eps"),
+        ({"constraint": "ball", "eps": -1.0}, "eps"),
+        ({"constraint": "penalty"}, "mu"),
+        ({"constraint": "penalty", "mu": 0.0}, "mu"),
+        ({"boundary": "reflect"}, "boundary"),
+        ({"zero": np.zeros((3, 3), dtype=bool)}, "zero"),
+        ({"nonneg": "yes"}, "nonneg"),
+        ({"x0": np.zeros(5)}, "x0"),
+        ({"tol": 0.0}, "tol"),
+        ({"max_iter": -1}, "max_iter"),
+        ({"callback": 3}, "callback"),
+    ],
+)
+def test_validation(kwargs, name) -> None:
+    with pytest.raises(ValueError, match=name):
+        tv(np.eye(4), np.zeros(4), (2, 2), **kwargs)
+
+
+def test_validation_of_data() -> None:
+    with pytest.raises(ValueError, match="A"):
+        tv(np.eye(3), np.zeros(3), (2, 2))
+    with pytest.raises(ValueError, match="b"):
+        tv(np.eye(4), np.zeros(3), (2, 2))
+    with pytest.raises(ValueError, match="b"):
+        tv(np.eye(4), [0, 0, np.nan, 0], (2, 2))
+
+
+def test_callback_sees_every_iteration() -> None:
+    seen = []
+    tv(np.eye(4), [0.0, 1.0, 1.0, 0.0], (2, 2), callback=lambda k, x: seen.append((k, x.shape)))
+    assert seen and seen[0] == (1, (2, 2)) and [k for k, _ in seen] == list(
+        range(1, len(seen) + 1))
