@@ -106,7 +106,12 @@ def names() -> list[str]:
 
 
 # Modules that define the built-in experiments; each calls `register` at import.
-BUILTIN_MODULES: tuple[str, ...] = ("experiments.calibration", "experiments.adaptive")
+BUILTIN_MODULES: tuple[str, ...] = (
+    "experiments.calibration",
+    "experiments.adaptive",
+    "experiments.paper",
+    "experiments.verification",
+)
 
 
 def _load_builtin() -> None:
