@@ -8,16 +8,20 @@ Per scan, the four steps of Sec. III are:
 1. *Proposal* (gmapping's improved proposal, Grisetti, Stachniss and Burgard,
    IEEE T-RO 2007).  From the odometry prediction q̄ = q^[ℓ]_{t-1} ⊕ u_{t-1},
    scan matching finds the pose q̂ that maximises the particle's scan
-   likelihood p(z_t | q, m^[ℓ]): a correlative search over the motion
-   model's ±3 σ window and hill climbing on a distance field (wide basin),
-   then hill climbing on the surface model (unbiased; see
-   :mod:`seethrough.slam.likelihood`).  The target
+   likelihood times the motion prior, p(z_t | q, m^[ℓ])^{1/gain} p(q | q_{t-1},
+   u_{t-1}): a correlative search over the motion model's ±3 σ window and
+   hill climbing on a distance field (wide basin), then hill climbing on the
+   surface model (unbiased; see :mod:`seethrough.slam.likelihood`).  The
+   prior keeps q̂ at the odometry along directions the scan leaves free (a
+   wall seen at a grazing angle).  The target
    p(z_t | q, m) p(q | q_{t-1}, u_{t-1}) is evaluated at K poses q_j on a
    small grid around q̂; its normalised values τ_j give the Gaussian
    N(μ, Σ), μ = Σ τ_j q_j, Σ = Σ τ_j (q_j − μ)(q_j − μ)ᵀ, from which
-   q^[ℓ]_t is drawn.  When the scan does not match the map (fewer than
-   ``min_match`` of the beams near an obstacle, e.g. in unexplored space),
-   the proposal is the motion model itself (FastSLAM 1.0).
+   q^[ℓ]_t is drawn.  When the match is not trusted — fewer than
+   ``min_match`` of the beams near an obstacle (unexplored space), or q̂
+   farther than ``max_mahalanobis`` from the motion model's mean (an alias,
+   e.g. a new wall rotated onto a mapped one) — the proposal is the motion
+   model itself (FastSLAM 1.0; gmapping likewise falls back to odometry).
 2. *Weights* (Eq. 7).  With the proposal π ∝ p(z | q, m) p(q | q_{t-1}, u),
    the ratio of Eq. 7 is the normaliser
    η = ∫ p(z_t | q, m) p(q | q_{t-1}, u) dq ≈ ΔV Σ_j p(z_t | q_j, m) p(q_j | …),
@@ -113,7 +117,7 @@ class SlamConfig:
     min_match : float, default 0.3
         Fraction of beams that must end within 2 σ_hit of an obstacle of the
         particle's map for the scan match to be trusted.
-    max_mahalanobis : float, default 4.0
+    max_mahalanobis : float, default 3.0
         The match is trusted only within this Mahalanobis distance of the
         motion model's mean (gmapping falls back to odometry when matching
         fails).  A match far outside the odometry's uncertainty is an alias:
@@ -155,7 +159,7 @@ class SlamConfig:
     kernel_points: int = 3
     proposal_floor: tuple[float, float, float] | None = None
     min_match: float = 0.3
-    max_mahalanobis: float = 4.0
+    max_mahalanobis: float = 3.0
     resample_threshold: float = 0.5
     window: int = 1
     coarse: bool = True
@@ -457,7 +461,7 @@ def _propose(
         # direction the scan does not constrain (a wall seen at a grazing angle, the
         # only thing a ±60° laser sees outside a structure) the pose stays where
         # odometry puts it instead of sliding on the scan's noise.
-        climbed, _ = hill_climb(
+        climbed, value = hill_climb(
             lambda r, c: field.score(rows[r], c, dirs, ranges)[0]
             + cfg.gain * _gaussian_log_pdf(c, mean_m[pair[r]], cov_m[pair[r]]),
             starts.reshape(-1, 3),
@@ -465,8 +469,7 @@ def _propose(
             max_iterations=cfg.max_iterations,
         )
         climbed = climbed.reshape(-1, k, 3)
-        value = (field.score(which, climbed, dirs, ranges)[0]
-                 + cfg.gain * _gaussian_log_pdf(climbed, mean_m, cov_m))
+        value = value.reshape(-1, k)
         guess = climbed[np.arange(climbed.shape[0]), np.argmax(value, axis=1)]
     best, _ = hill_climb(
         lambda r, c: surface.score(slots[r], c, dirs, ranges, normals)[0]
