@@ -116,8 +116,46 @@ def run(args: argparse.Namespace) -> int:
         word = "fewer" if ok else "NOT fewer"
         print(f"integrated {method.upper()}: {integ} hidden cells wrong, {word} than "
               f"wireless-only ({wl})", file=sys.stdout)
+    if args.slam:
+        _compare_with_known_poses(args, res)
     print(f"wrote {res.out}", file=sys.stdout)
     return 0
+
+
+def slam_comparison(known: Any, slam: Any) -> Any:
+    """Metrics of the SLAM run beside the known-pose run, one row per map (a DataFrame)."""
+    import pandas as pd
+
+    rows = []
+    for label in ("laser", "bcs_wireless", "tv_wireless", "bcs", "tv"):
+        if label not in known.metrics or label not in slam.metrics:
+            continue
+        row: dict[str, Any] = {"map": label}
+        for tag, res in (("known", known), ("slam", slam)):
+            mt = res.metrics[label]
+            row[f"nmse_{tag}"] = mt.get("nmse")
+            row[f"wrong_{tag}"] = mt["misclassified"]
+            row[f"wrong_in_I_u_{tag}"] = mt["hidden_misclassified"]
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _compare_with_known_poses(args: argparse.Namespace, res: Any) -> None:
+    """Run the same scenario with known poses and report both side by side."""
+    from seethrough.outputs import atomic_file
+    from seethrough.pipeline import compute_scenario
+
+    known = compute_scenario(demo_scenario(seed=args.seed, slam=False), progress=False)
+    table = slam_comparison(known, res)
+    print("\nSLAM (unknown poses) beside known poses:", file=sys.stdout)
+    print(table.to_string(index=False, float_format=lambda v: f"{v:.3f}"), file=sys.stdout)
+    laser = res.summary.get("laser", {}) if isinstance(res.summary, dict) else {}
+    if "pose_error_mean" in laser:
+        print(f"SLAM pose error: mean {laser['pose_error_mean']:.3f} m, max "
+              f"{laser['pose_error_max']:.3f} m", file=sys.stdout)
+    if res.out is not None:
+        with atomic_file(res.out / "slam_vs_known.csv", force=True) as tmp:
+            table.to_csv(tmp, index=False)
 
 
 def claim_holds(res: Any) -> dict[str, tuple[bool, int, int]]:

@@ -8,17 +8,9 @@ Both return :class:`seethrough.Solution` (``bcs`` a :class:`seethrough.BCSSoluti
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
-
-_LAZY = {"tv": "seethrough.solvers.tv", "bcs": "seethrough.solvers.bcs"}
-
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    msg = f"module 'seethrough.solvers' has no attribute {name!r}"
-    raise AttributeError(msg)
-
+# Imported eagerly: the functions share their names with their modules, and a lazy
+# attribute would be shadowed by the submodule as soon as it is imported.
+from seethrough.solvers.bcs import bcs
+from seethrough.solvers.tv import tv
 
 __all__ = ["tv", "bcs"]

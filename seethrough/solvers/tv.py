@@ -14,9 +14,7 @@ optionally with ``f ≥ 0`` (``nonneg``).  See :func:`tv`.
 from __future__ import annotations
 
 import math
-import sys
 import time
-import types
 from collections.abc import Callable
 from typing import Any
 
@@ -666,18 +664,3 @@ class _ADMM:
             best["z"] = z
         best["lb"] = lb_best
         best["gap"] = max(best["obj"] - best["lb"], 0.0) / max(abs(best["obj"]), 1e-12)
-
-
-class _CallableModule(types.ModuleType):
-    """Let ``seethrough.solvers.tv(...)`` work once this module shadows the function.
-
-    Importing the submodule ``seethrough.solvers.tv`` sets the package
-    attribute ``tv`` to this module, hiding the lazily exported function of
-    the same name; calling the module calls :func:`tv`.
-    """
-
-    def __call__(self, *args: Any, **kwargs: Any) -> Solution:
-        return tv(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableModule
