@@ -18,7 +18,7 @@ Every figure is measured in one run, side by side, on the same rays:
     the same data, for cases (a) and (b).
 ``stability``
     32 × 32, the occluded structure (``fig13``), ζ = 0.2 and 1.6 cells, EM:
-    NMSE of α̂ along the iterations for the fast solver, a textbook dense EM
+    NMSE of α̂ along the iterations (two ray draws) for the fast solver, a textbook dense EM
     with the pseudo-inverse (``numpy.linalg.pinv``, what a straightforward
     implementation does when σ₀ = 0), and an orthogonal-factor dense EM
     (QR of (A D L_S)ᵀ, condition number not squared) as the most accurate
@@ -292,25 +292,27 @@ def quality_rows(*, quick: bool, seeds: Sequence[int]) -> list[dict[str, Any]]:
     return rows
 
 
-def stability_rows(*, quick: bool, seed: int) -> list[dict[str, Any]]:
+def stability_rows(*, quick: bool, seeds: Sequence[int]) -> list[dict[str, Any]]:
     """NMSE along EM iterations, 32 × 32: fast solver vs pinv EM vs orthogonal-factor EM."""
     rows: list[dict[str, Any]] = []
     tau = 30 if quick else TAU_MAX
     record = sorted({0, 10, 50, 100, tau - 1} & set(range(tau)))
-    data = problem(32, 1.0, seed=seed)
-    A, y, g, alpha = data["A"], data["y"], data["grid"], data["alpha"]
-    for zeta in (0.2, 1.6):
-        S = dense_correlation(g, zeta)
-        ref = {"pinv EM (textbook)": pinv_em(A, y, S, tau, record),
-               "orthogonal-factor EM": orthogonal_em(A, y, S, tau, record)}
-        for it in record:
-            sol = _quiet_bcs(A, y, g, zeta=zeta, tol=1e-300, max_iter=it + 1)
-            row = {"section": "stability", "case": f"32x32 fig13, zeta={zeta:g} cells",
-                   "iteration": it, "method": "seethrough.bcs em", "nmse_final": nmse(sol.x, alpha)}
-            rows.append(row)
-            for name, traj in ref.items():
-                rows.append({**row, "method": name, "nmse_final": nmse(
-                    traj[it].reshape(g.shape), alpha)})
+    for seed in seeds:
+        data = problem(32, 1.0, seed=seed)
+        A, y, g, alpha = data["A"], data["y"], data["grid"], data["alpha"]
+        for zeta in (0.2, 1.6):
+            S = dense_correlation(g, zeta)
+            ref = {"pinv EM (textbook)": pinv_em(A, y, S, tau, record),
+                   "orthogonal-factor EM": orthogonal_em(A, y, S, tau, record)}
+            for it in record:
+                sol = _quiet_bcs(A, y, g, zeta=zeta, tol=1e-300, max_iter=it + 1)
+                row = {"section": "stability", "case": f"32x32 fig13, zeta={zeta:g} cells",
+                       "seed": seed, "iteration": it, "method": "seethrough.bcs em",
+                       "nmse_final": nmse(sol.x, alpha)}
+                rows.append(row)
+                for name, traj in ref.items():
+                    rows.append({**row, "method": name, "nmse_final": nmse(
+                        traj[it].reshape(g.shape), alpha)})
     return rows
 
 
@@ -330,7 +332,8 @@ def run(*, quick: bool = False, seeds: Sequence[int] = (0, 1, 2), repeat: int = 
     jobs = {"speed": lambda: speed_rows(quick=quick, repeat=1 if quick else repeat,
                                         seed=seeds[0]),
             "quality": lambda: quality_rows(quick=quick, seeds=seeds[:1] if quick else seeds),
-            "stability": lambda: stability_rows(quick=quick, seed=seeds[0])}
+            "stability": lambda: stability_rows(quick=quick, seeds=seeds[:1] if quick
+                                                else seeds[:2])}
     for name in sections:
         t0 = time.perf_counter()
         part = jobs[name]()
@@ -357,7 +360,13 @@ def summary(df: pd.DataFrame) -> str:
     """Markdown medians per section / case / method."""
     parts = []
     for section, part in df.groupby("section", sort=False):
-        keys = ["case", "method"] + (["iteration"] if section == "stability" else [])
+        if section == "stability":  # one column per implementation, seeds kept apart
+            table = part.pivot_table(index=["case", "seed", "iteration"], columns="method",
+                                     values="nmse_final", sort=False).reset_index()
+            parts.append("## stability (NMSE of α̂ at EM iteration τ)\n\n"
+                         + _markdown_table(table))
+            continue
+        keys = ["case", "method"]
         cols = [c for c in ("n_iter", "seconds", "seconds_per_iter", "cpu_seconds_per_iter",
                             "speedup_of_fast", "cpu_speedup_of_fast", "nmse_first",
                             "nmse_final") if c in part and part[c].notna().any()]

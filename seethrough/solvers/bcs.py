@@ -22,9 +22,7 @@ How it is computed (details in :mod:`seethrough.solvers._bcs_engine`):
 from __future__ import annotations
 
 import math
-import sys
 import time
-import types
 import warnings
 from typing import Any
 
@@ -413,17 +411,6 @@ def bcs(
     )
 
 
-# ``seethrough.solvers.bcs`` is both this module and, lazily, the function: importing the
-# submodule sets the package attribute ``bcs`` to the module, so the module is made callable,
-# and the function carries ``posterior`` so that ``bcs.posterior`` works either way.
+# ``seethrough.solvers.bcs`` is the function (the package imports it eagerly); it carries
+# ``posterior`` so that ``seethrough.solvers.bcs.posterior(...)`` works as well.
 bcs.posterior = posterior  # type: ignore[attr-defined]
-
-
-class _CallableModule(types.ModuleType):
-    """Let ``seethrough.solvers.bcs(...)`` call :func:`bcs` once the module shadows it."""
-
-    def __call__(self, *args: Any, **kwargs: Any) -> BCSSolution:
-        return bcs(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableModule
