@@ -28,7 +28,8 @@ from formulations._solve import SOLVERS, InfeasibleProblemError
 from formulations.bcs import bcs_map, correlation, prior_cov, prior_factor
 from formulations.certificates import Certificate, bcs_certificate, tv_certificate
 from formulations.differences import forward_differences, tv_expression, tv_value
-from formulations.total_variation import CONSTRAINTS, ball_radius, tv, tv_problem
+from formulations.total_variation import CONSTRAINTS, tv, tv_problem
+from seethrough.channel import ball_radius
 
 
 def __getattr__(name: str) -> Any:

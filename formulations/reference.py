@@ -46,7 +46,8 @@ import scipy.sparse as sp
 
 from formulations._solve import DEFAULT_SETTINGS, InfeasibleProblemError, solver_version
 from formulations.differences import BOUNDARIES, NORMS
-from formulations.total_variation import CONSTRAINTS, ball_radius
+from formulations.total_variation import CONSTRAINTS
+from seethrough.channel import ball_radius
 from seethrough.grid import Grid
 
 FORMAT_VERSION = 1

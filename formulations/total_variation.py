@@ -45,23 +45,6 @@ from seethrough.solution import ERROR, Solution
 CONSTRAINTS = ("equality", "ball", "penalty")
 
 
-def ball_radius(sigma0: float, m: int) -> float:
-    """eps for ``constraint="ball"`` from the noise level: σ₀·√(m + 2√(2m)).
-
-    With ω ~ N(0, σ₀² I_m), ‖ω‖²/σ₀² is χ²_m (mean m, standard deviation
-    √(2m)); the radius is two standard deviations above the mean, so the true
-    map is feasible with probability ≈ 0.98 (for large m).
-
-    Examples
-    --------
-    >>> round(ball_radius(0.1, 100), 6)
-    1.132626
-    """
-    s0 = check_scalar("sigma0", sigma0, low=0.0)
-    mm = check_scalar("m", m, low=1, integer=True)
-    return s0 * math.sqrt(mm + 2.0 * math.sqrt(2.0 * mm))
-
-
 @dataclass(frozen=True)
 class TVModel:
     """A built TV problem with handles on the parts the certificate needs."""

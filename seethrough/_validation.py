@@ -149,3 +149,15 @@ def check_rng(seed: Any) -> np.random.Generator:
         return np.random.default_rng(seed)
     msg = f"seed: expected an int, None or numpy.random.Generator, got {_describe(seed)}"
     raise TypeError(msg)
+
+
+def check_shape(name: str, shape: Any) -> tuple[int, int]:
+    """A grid shape ``(ny, nx)`` of positive whole numbers."""
+    try:
+        ny, nx = (int(s) for s in shape)
+        ok = all(float(s) == int(s) for s in shape) and ny >= 1 and nx >= 1
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        fail(name, "a pair (ny, nx) of positive whole numbers", shape)
+    return ny, nx

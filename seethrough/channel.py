@@ -24,6 +24,7 @@ Distances are in metres, RSSI in dBm, α in dB per metre (per unit of the
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -37,6 +38,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "BASELINE_TOLERANCE",
+    "ball_radius",
     "center_rssi",
     "center_with_baseline",
     "distances",
@@ -383,3 +385,20 @@ def center_with_baseline(
         )
         raise ValueError(msg)
     return y_ref - meas["rssi"].to_numpy(dtype=float)
+
+
+def ball_radius(sigma0: float, m: int) -> float:
+    """eps for ``constraint="ball"`` from the noise level: σ₀·√(m + 2√(2m)).
+
+    With ω ~ N(0, σ₀² I_m), ‖ω‖²/σ₀² is χ²_m (mean m, standard deviation
+    √(2m)); the radius is two standard deviations above the mean, so the true
+    map is feasible with probability ≈ 0.98 (for large m).
+
+    Examples
+    --------
+    >>> round(ball_radius(0.1, 100), 6)
+    1.132626
+    """
+    s0 = check_scalar("sigma0", sigma0, low=0.0)
+    mm = check_scalar("m", m, low=1, integer=True)
+    return s0 * math.sqrt(mm + 2.0 * math.sqrt(2.0 * mm))

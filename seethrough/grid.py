@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from seethrough._validation import check_array, check_scalar, fail
+from seethrough._validation import check_array, check_scalar, check_shape, fail
 
 
 @dataclass(frozen=True, init=False)
@@ -53,13 +53,7 @@ class Grid:
         resolution: float = 1.0,
         origin: tuple[float, float] = (0.0, 0.0),
     ) -> None:
-        try:
-            ny, nx = (int(s) for s in shape)
-            ok = all(float(s) == int(s) for s in shape)
-        except (TypeError, ValueError):
-            ok = False
-        if not ok or ny < 1 or nx < 1:
-            fail("shape", "a pair (ny, nx) of positive whole numbers", shape)
+        ny, nx = check_shape("shape", shape)
         res = check_scalar("resolution", resolution, low=0.0, low_inclusive=False)
         org = check_array("origin", origin, shape=(2,))
         object.__setattr__(self, "shape", (ny, nx))

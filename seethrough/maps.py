@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from seethrough._validation import check_choice, fail
+from seethrough._validation import check_choice, check_shape, fail
 
 __all__ = [
     "BUILTIN_MAPS",
@@ -60,14 +60,7 @@ _IMAGE_THRESHOLD = 0.5
 
 
 def _check_shape(shape: Any) -> tuple[int, int]:
-    try:
-        ny, nx = (int(s) for s in shape)
-        ok = all(float(s) == int(s) for s in shape) and ny >= 1 and nx >= 1
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
-        fail("shape", "a pair (ny, nx) of positive whole numbers", shape)
-    return ny, nx
+    return check_shape("shape", shape)
 
 
 class _Canvas:

@@ -34,7 +34,14 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from seethrough._validation import check_array, check_choice, check_mask, check_scalar, fail
+from seethrough._validation import (
+    check_array,
+    check_choice,
+    check_mask,
+    check_scalar,
+    check_shape,
+    fail,
+)
 
 BOUNDARIES = ("periodic", "neumann")
 
@@ -53,14 +60,7 @@ __all__ = [
 
 
 def _check_shape(shape: Any) -> tuple[int, int]:
-    try:
-        ny, nx = (int(s) for s in shape)
-        ok = all(float(s) == int(s) for s in shape) and ny >= 1 and nx >= 1
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
-        fail("shape", "a pair (ny, nx) of positive whole numbers", shape)
-    return ny, nx
+    return check_shape("shape", shape)
 
 
 class Operator:

@@ -51,6 +51,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from seethrough._validation import check_mask, check_matrix, check_scalar, check_vector, fail
+from seethrough.channel import ball_radius
 from seethrough.defaults import (
     ALPHA_TH_SIM,
     EM_TOL,
@@ -151,22 +152,6 @@ def make_partition(psi: Any, psi_th: float = PSI_TH) -> Partition:
     th = check_scalar("psi_th", psi_th, low=0.0, low_inclusive=False)
     free, occupied, unknown = partition(arr, th)
     return Partition(psi=arr, psi_th=th, free=free, occupied=occupied, unknown=unknown)
-
-
-def ball_radius(sigma0: float, m: int) -> float:
-    """ε = σ₀·√(m + 2√(2m)) of the TV ball constraint ‖Φα − ỹ‖₂ ≤ ε.
-
-    ‖ω‖²/σ₀² is χ² with m degrees of freedom (mean m, standard deviation
-    √(2m)), so the true α is feasible with probability ≈ 0.98.
-
-    Examples
-    --------
-    >>> round(ball_radius(0.1, 100), 6)
-    1.132626
-    """
-    s0 = check_scalar("sigma0", sigma0, low=0.0)
-    mm = check_scalar("m", m, low=1, integer=True)
-    return s0 * math.sqrt(mm + 2.0 * math.sqrt(2.0 * mm))
 
 
 def least_squares_start(A: Any, y: Any, grid: Any, *, zero: Any = None) -> np.ndarray:
