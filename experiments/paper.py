@@ -60,13 +60,21 @@ The claims (:mod:`experiments.reproduction`) read the hold-out rows.  A BCS row
 stopped at τ* has ``status = "max_iter"`` (the solver's word for "stopped by
 the caller's cap"); ``holdout_iterations`` gives τ*.
 
-Reconstruction panels (Figs. 4, 5, 7) are *recomputed* in the plot from the
-trial-0 seed of each grid point (the CSV stays small: no α̂ is stored); the
-plot checks that the recomputed NMSE equals the table's.
+Reconstruction panels (Figs. 4, 5, 7, 13) show each grid point's first
+trial.  The CSV stays small (no α̂ in it): with the environment variable
+``SEETHROUGH_ARRAYS=DIR`` set, every trial saves its maps to
+``DIR/<experiment>/<params-hash>-<seed>.npz`` and the plot reads them;
+without it the plot recomputes the first trial from its seed.  Either way the
+plot recomputes the NMSE from α̂ and checks it against the table.
+
+The quick grids (``--quick``, CI) use a 16 × 16 map (32 × 32 for Fig. 13)
+and cap the iterations (``tau_max`` = 10 EM, ``tv_max_iter`` = 300 ADMM):
+they check the machinery, not the paper's numbers.
 
 Run, e.g.::
 
-    seethrough experiment fig6_noiseless --trials 5 --jobs 2 --report
+    SEETHROUGH_ARRAYS=results/arrays seethrough experiment fig6_noiseless --jobs 2
+    SEETHROUGH_ARRAYS=results/arrays seethrough report fig6_noiseless
 """
 
 from __future__ import annotations

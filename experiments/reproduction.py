@@ -306,7 +306,7 @@ def claim_variance_beats_adhoc(tabs: dict[str, pd.DataFrame]) -> Claim:
         for other in ("adhoc_bcs", "adhoc_tv"):
             if other not in set(df["strategy"]):
                 continue
-            cmp = _compare(df, f"+{last:g} %", metric, {"strategy": "variance_bcs"},
+            cmp = _compare(df, f"+{last:.3g} %", metric, {"strategy": "variance_bcs"},
                            {"strategy": other}, ("variance-based BCS", other), **{col: last})
             c.comparisons.append(cmp)
     return _finish(c, tabs)
@@ -360,11 +360,12 @@ def _finish(c: Claim, tabs: dict[str, pd.DataFrame]) -> Claim:
         return c
     k = sum(x.holds for x in c.comparisons)
     ties = sum(x.tie for x in c.comparisons)
-    shown = c.comparisons if len(c.comparisons) <= 4 else [
-        x for x in c.comparisons if any(f" {r} %" in x.point for r in ("10", "15"))
-        or "%" not in x.point][:4]
+    # The failing comparisons say most; without any, the first holding ones.
+    failing = [x for x in c.comparisons if x.fails]
+    shown = (failing or [x for x in c.comparisons if x.holds])[:4]
     c.numbers = (f"{k} of {len(c.comparisons)} comparisons hold"
-                 + (f", {ties} tie" if ties else "") + ". ") + "; ".join(
+                 + (f", {ties} tie" if ties else "")
+                 + (". Failing: " if failing else ". ")) + "; ".join(
         x.text() for x in shown)
     c.trials = ", ".join(f"{_trials(tabs[t])} ({t})" for t in c.tables if t in tabs)
     c.details.extend(x.text() for x in c.comparisons)
@@ -384,13 +385,21 @@ def evaluate(tables: dict[str, pd.DataFrame]) -> list[Claim]:
 
 
 def _status_notes(tabs: dict[str, pd.DataFrame]) -> list[str]:
+    """Rows and solver statuses per table and method.
+
+    A BCS row with hold-out stopping reports ``max_iter`` by design (EM stopped
+    at the chosen τ*); a TV ``max_iter`` row is a solve whose optimality gap
+    was not certified within the iteration cap.
+    """
     lines = []
     for name, df in tabs.items():
         if "status" not in df:
             continue
-        counts = df["status"].value_counts().to_dict()
-        text = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
-        lines.append(f"- {name}: {len(df)} rows; solver status: {text}")
+        parts = []
+        for method, part in df.groupby("method") if "method" in df else [("all", df)]:
+            counts = part["status"].value_counts().to_dict()
+            parts.append(f"{method}: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
+        lines.append(f"- {name}: {len(df)} rows, {_trials(df)} trial(s); " + "; ".join(parts))
     return lines
 
 
@@ -434,7 +443,11 @@ def render(claims: Sequence[Claim], tabs: dict[str, pd.DataFrame],
                   "chosen by 5-fold hold-out prediction error, `seethrough.pipeline."
                   "algorithm1`); Algorithm 1 as printed (tol rule or τ_max) was also run "
                   "where listed:", "", *notes, ""]
-    lines += ["## Tables read", "", *(_status_notes(tabs) or ["(none)"]), ""]
+    lines += ["## Tables read", "",
+              "Solver status per method. BCS rows stopped at the hold-out τ* say `max_iter` "
+              "by design; a TV `max_iter` row is a solve whose optimality gap was not "
+              "certified within the iteration cap (its map is still used).", "",
+              *(_status_notes(tabs) or ["(none)"]), ""]
     return "\n".join(lines)
 
 

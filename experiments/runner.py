@@ -63,6 +63,9 @@ class _ResultsFile:
         self.columns = columns
 
     def append(self, rows: list[dict[str, Any]]) -> None:
+        if not rows:
+            # A task that produced no rows leaves no trace; --resume runs it again.
+            return
         new = [c for r in rows for c in r if c not in self.columns]
         if new:
             self.columns += list(dict.fromkeys(new))
