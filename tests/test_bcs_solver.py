@@ -21,7 +21,7 @@ from seethrough.grid import Grid
 from seethrough.solvers import bcs as bcs_module
 from seethrough.solvers.bcs import bcs, posterior
 
-RTOL = 1e-6  # the brief's agreement; the textbook's dense inverses are accurate to ~1e-9 here
+RTOL = 1e-6  # the required agreement; the textbook's dense inverses are accurate to ~1e-9 here
 
 
 # --------------------------------------------------------------------------- the textbook
