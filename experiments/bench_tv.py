@@ -36,8 +36,9 @@ from seethrough import ConvergenceWarning, Grid
 from seethrough.maps import builtin_map
 from seethrough.outputs import atomic_file
 from seethrough.rays import ray_matrix
-from seethrough.sampling import sample
+from seethrough.sampling import sample, square_route
 from seethrough.solvers import tv
+from seethrough.solvers._tv_data import DIRECT_MAX_ROWS
 
 VARIANTS: dict[str, dict] = {
     "anisotropic-equality": {"norm": "anisotropic", "constraint": "equality"},
@@ -48,7 +49,10 @@ FAST_TOL = 1e-4  # matched accuracy: the fast objective is certified within 1e-4
 
 def _instance(size: int, strategy: str, rate: float, seed: int):
     grid = Grid((size, size))
-    tx, rx = sample(grid, strategy, rate=rate, seed=seed)
+    # One admissible position per boundary cell (the paper's 256 at 64 x 64), so that
+    # large maps have enough distinct TX/RX links for 15 %.
+    route = square_route(grid, n_positions=4 * size) if strategy == "random" else None
+    tx, rx = sample(grid, strategy, rate=rate, seed=seed, route=route)
     A = ray_matrix(grid, tx, rx)
     alpha = builtin_map("fig13", (size, size)).astype(float)
     return grid, A, A @ alpha.ravel()
@@ -79,7 +83,9 @@ def run(
     cvxpy_max_size: int = 128,
     seed: int = 0,
     max_iter: int = 5000,
-    fast_max_rays: int = 6000,
+    fast_max_rays: int = DIRECT_MAX_ROWS,
+    large_repeats: int = 1,
+    large_max_iter: int = 1000,
     progress: bool = False,
 ) -> pd.DataFrame:
     """One row per (size, strategy, variant, repetition).
@@ -90,9 +96,13 @@ def run(
     ``residual`` is ‖A x − b‖ / max(‖b‖, 1) of the fast solution;
     ``peak_memory_mb`` the peak of memory allocated during a fast solve
     (tracemalloc; an extra untimed solve for the sizes cvxpy also runs).
-    Above ``fast_max_rays`` rays the fast solver's data step has no m x m
-    factor and falls back to conjugate gradients, which take minutes per
-    iteration there; such rows are recorded with ``status="skipped"``.
+    Sizes above ``cvxpy_max_size`` (where cvxpy is skipped as hopeless) run
+    ``large_repeats`` repetitions with ``large_max_iter`` iterations: one
+    iteration there costs a few tenths of a second.  Above ``fast_max_rays``
+    rays the fast solver's data step has no m x m factor and falls back to
+    conjugate gradients, which do not converge in useful time on rays; such
+    rows are recorded with ``status="skipped: ..."`` and the memory the factor
+    would need.
     """
     import formulations
 
@@ -106,17 +116,19 @@ def run(
     rows = []
     for size in sizes:
         for strategy in strategies:
-            for rep in range(repeats):
+            big = size > cvxpy_max_size
+            for rep in range(large_repeats if big else repeats):
                 try:
                     grid, A, b = _instance(size, strategy, rate, seed + rep)
                 except ValueError as err:  # e.g. more rays than the route has links
                     A, why = None, f"skipped: {err}"
                 for name in variants:
                     kwargs = VARIANTS[name]
-                    big = size > cvxpy_max_size
                     if A is None or A.shape[0] > fast_max_rays:
                         if A is not None:
-                            why = f"skipped: m={A.shape[0]} > fast_max_rays={fast_max_rays}"
+                            gb = 8 * A.shape[0] ** 2 / 1e9
+                            why = (f"skipped: m={A.shape[0]} > fast_max_rays={fast_max_rays} "
+                                   f"(the m x m factor would take {gb:.1f} GB)")
                         rows.append({
                             "size": size, "strategy": strategy, "variant": name, "rep": rep,
                             "m": math.nan if A is None else A.shape[0],
@@ -131,7 +143,8 @@ def run(
                             print(f"{size:4d} {strategy:11s} {name:22s} rep={rep} {why}",
                                   flush=True)
                         continue
-                    sol, fast_time, peak = _fast(A, b, grid, kwargs, max_iter=max_iter,
+                    sol, fast_time, peak = _fast(A, b, grid, kwargs,
+                                                 max_iter=large_max_iter if big else max_iter,
                                                  measure_memory=big)
                     if not big:
                         _, _, peak = _fast(A, b, grid, kwargs, max_iter=max_iter,
@@ -217,13 +230,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--cvxpy-max-size", type=int, default=128)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-iter", type=int, default=5000)
-    parser.add_argument("--fast-max-rays", type=int, default=6000)
+    parser.add_argument("--fast-max-rays", type=int, default=DIRECT_MAX_ROWS)
+    parser.add_argument("--large-repeats", type=int, default=1,
+                        help="repetitions above --cvxpy-max-size")
+    parser.add_argument("--large-max-iter", type=int, default=1000,
+                        help="iteration cap above --cvxpy-max-size")
     parser.add_argument("--out", default="reports", help="folder for bench_tv.csv / .md")
     parser.add_argument("--force", action="store_true", help="overwrite existing reports")
     args = parser.parse_args(argv)
     df = run(sizes=args.sizes, rate=args.rate, strategies=args.strategies,
              variants=args.variants, repeats=args.repeats, cvxpy_max_size=args.cvxpy_max_size,
              seed=args.seed, max_iter=args.max_iter, fast_max_rays=args.fast_max_rays,
+             large_repeats=args.large_repeats, large_max_iter=args.large_max_iter,
              progress=True)
     summary = summarize(df)
     with pd.option_context("display.width", 200, "display.max_columns", 30):

@@ -13,14 +13,24 @@ mean norm (the solver undoes the scaling).
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from seethrough.solvers._tv_blas import threaded_blas
+from seethrough.solvers._tv_kernels import ray_gram
+
 # Above this many rows the m x m Gram matrix is not factorised (its Cholesky
-# costs m³/3 flops and 8 m² bytes); conjugate gradients are used instead.
-DIRECT_MAX_ROWS = 6000
+# costs m³/3 flops and 8 m² bytes: 1.8 GB and about 20 s on 2 cores at the
+# limit); conjugate gradients are used instead, and they converge slowly on
+# rays (measured at 256², m = 9,830 coordinated: relative residual 1e-3 after
+# 2,000 iterations).
+DIRECT_MAX_ROWS = 15000
+# From this many rows the factorisation runs on all BLAS threads.
+THREADED_ROWS = 2000
 
 
 class InconsistentData(Exception):
@@ -33,7 +43,22 @@ class InconsistentData(Exception):
 
 
 def _gram(A: sp.csr_array) -> np.ndarray:
-    return np.asarray((A @ A.T).toarray())
+    """Lower triangle of A Aᵀ (what the Cholesky routines read)."""
+    return ray_gram(A)
+
+
+def _threads(m: int):
+    return threaded_blas() if m >= THREADED_ROWS else contextlib.nullcontext()
+
+
+def _cholesky_lower(K: np.ndarray) -> np.ndarray:
+    """Cholesky factor of the SPD matrix whose lower triangle is ``K``."""
+    with _threads(K.shape[0]):
+        L, info = sla.lapack.dpotrf(K, lower=1, clean=1)
+    if info != 0:
+        msg = f"Cholesky factorisation failed (dpotrf info={info})"
+        raise np.linalg.LinAlgError(msg)
+    return L
 
 
 class AffineProjector:
@@ -74,15 +99,18 @@ class AffineProjector:
         self.direct = A1.shape[0] <= DIRECT_MAX_ROWS
         if self.direct:
             K = _gram(A1)
-            c, piv, rank, _ = sla.lapack.dpstrf(
-                K, lower=1, tol=rank_rtol * float(np.max(np.diag(K), initial=1.0))
-            )
+            with _threads(K.shape[0]):
+                c, piv, rank, _ = sla.lapack.dpstrf(
+                    K, lower=1, tol=rank_rtol * float(np.max(np.diag(K), initial=1.0))
+                )
             piv = piv - 1
             keep = piv[:rank]  # pivot order, so that the factor's leading block applies
             dep = piv[rank:]
             L11 = np.tril(c[:rank, :rank])
             if dep.size:
-                coef = sla.cho_solve((L11, True), K[np.ix_(keep, dep)])
+                # K holds one triangle: K[i, j] for i >= j.
+                coef = sla.cho_solve((L11, True), K[np.maximum.outer(keep, dep),
+                                                    np.minimum.outer(keep, dep)])
                 pred = coef.T @ b1[keep]
                 tol = consistency_rtol * scale_b * (1.0 + np.abs(coef).sum(axis=0))
                 mism = np.abs(pred - b1[dep])
@@ -149,7 +177,9 @@ class GraphProjector:
         m = A.shape[0]
         self.direct = m <= DIRECT_MAX_ROWS
         if self.direct:
-            self.chol = (np.linalg.cholesky(_gram(A) + np.eye(m)), True)
+            K = _gram(A)
+            K[np.diag_indices(m)] += 1.0
+            self.chol = (_cholesky_lower(K), True)
         else:
             self.chol = None
             self._c = np.zeros(m)
@@ -186,7 +216,8 @@ class RidgeFit:
         if self.direct:
             K = _gram(A)
             ridge = 1e-10 * max(float(np.mean(np.diag(K))), 1e-300)
-            self.L = np.linalg.cholesky(K + ridge * np.eye(m))
+            K[np.diag_indices(m)] += ridge
+            self.L = _cholesky_lower(K)
         else:
             self._c = np.zeros(m)
 

@@ -26,11 +26,13 @@ from seethrough.solvers._tv_kernels import grad, grad_adjoint
 
 
 def dual_field(s: Any, x: np.ndarray, *, n_iter: int = 200, refit_every: int = 1,
-               g: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+               g: np.ndarray | None = None, z0: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
     """``(z, y)`` (scaled units of the solver state ``s``) for the primal point ``x``.
 
     ``g`` replaces ``D x`` as the gradient whose zeros and directions define
-    ∂TV (ADMM's shrunk differences, which have exact zeros).
+    ∂TV (ADMM's shrunk differences, which have exact zeros).  ``z0`` (a field
+    returned by an earlier call for the same ``x``) continues from it.
     """
     periodic, keep = s.periodic, s.keep
     if g is None:
@@ -74,7 +76,7 @@ def dual_field(s: Any, x: np.ndarray, *, n_iter: int = 200, refit_every: int = 1
             zp = np.clip(z, -1.0, 1.0)
         return np.where(free, zp, fixed_z)
 
-    z = fixed_z.copy()
+    z = fixed_z.copy() if z0 is None else project(z0)
     zk, t = z.copy(), 1.0
     step = 1.0 / 8.0  # 1 / ‖D‖² for the 2-D forward differences
     ny, nx = s.shape

@@ -8,8 +8,12 @@ with the conventions of :mod:`seethrough.operators` (Eq. 16 as printed for
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 import scipy.fft as sfft
+import scipy.sparse as sp
 
 from seethrough.operators import laplacian_eigenvalues
 
@@ -105,3 +109,177 @@ def tv_value(g: np.ndarray, isotropic: bool) -> float:
     if isotropic:
         return float(np.hypot(g[0], g[1]).sum())
     return float(np.abs(g).sum())
+
+
+# ---------------------------------------------------------------------------
+# Fused ADMM sweeps.  One pass over the grid replaces a dozen numpy calls per
+# iteration (measured at 64²: the numpy calls cost about half of an iteration).
+# They compute exactly the updates written out in ``seethrough.solvers.tv``.
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _adjoint_at(g, i, j, ny, nx, periodic):  # pragma: no cover - compiled
+    """``(Dhᵀ g[0] + Dvᵀ g[1])[i, j]`` for the differences of :func:`grad`.
+
+    The periodic wrap difference is ``f[:, -1] − f[:, 0]`` (Eq. 16 as printed),
+    so both end cells take it with the sign of the last column / row.
+    """
+    if 0 < j < nx - 1 and 0 < i < ny - 1:
+        return g[0, i, j - 1] - g[0, i, j] + g[1, i - 1, j] - g[1, i, j]
+    out = 0.0
+    if nx > 1:
+        if j == nx - 1:
+            out += g[0, i, j - 1]
+            if periodic:
+                out += g[0, i, j]
+        elif j == 0:
+            out -= g[0, i, 0]
+            if periodic:
+                out -= g[0, i, nx - 1]
+        else:
+            out += g[0, i, j - 1] - g[0, i, j]
+    if ny > 1:
+        if i == ny - 1:
+            out += g[1, i - 1, j]
+            if periodic:
+                out += g[1, i, j]
+        elif i == 0:
+            out -= g[1, 0, j]
+            if periodic:
+                out -= g[1, ny - 1, j]
+        else:
+            out += g[1, i - 1, j] - g[1, i, j]
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def fused_w_step(f, w, uw, v, uv, qv, dw, inv_rho, relax, periodic,
+                 isotropic):  # pragma: no cover - compiled
+    """The TV block of one ADMM iteration, in place.
+
+    With ``g = D f``: ``gr = relax g + (1 − relax) w``, ``w ← shrink(gr + uw,
+    1/ρ)``, ``uw ← uw + gr − w``, ``dw = w_new − w_old`` and
+    ``qv = relax f + (1 − relax) v + uv`` (the point the data step projects).
+    Returns ``(‖g − w‖², TV(g), ‖g‖²)``.
+    """
+    ny, nx = f.shape
+    keep = 1.0 - relax
+    s_gw = 0.0
+    tv = 0.0
+    s_g = 0.0
+    for i in range(ny):
+        for j in range(nx):
+            fij = f[i, j]
+            if j < nx - 1:
+                g0 = f[i, j + 1] - fij
+            elif periodic:
+                g0 = fij - f[i, 0]
+            else:
+                g0 = 0.0
+            if i < ny - 1:
+                g1 = f[i + 1, j] - fij
+            elif periodic:
+                g1 = fij - f[0, j]
+            else:
+                g1 = 0.0
+            s_g += g0 * g0 + g1 * g1
+            w0 = w[0, i, j]
+            w1 = w[1, i, j]
+            r0 = relax * g0 + keep * w0
+            r1 = relax * g1 + keep * w1
+            x0 = r0 + uw[0, i, j]
+            x1 = r1 + uw[1, i, j]
+            if isotropic:
+                tv += math.sqrt(g0 * g0 + g1 * g1)
+                mag = math.sqrt(x0 * x0 + x1 * x1)
+                scale = 0.0
+                if mag > inv_rho:
+                    scale = (mag - inv_rho) / mag
+                n0 = x0 * scale
+                n1 = x1 * scale
+            else:
+                tv += abs(g0) + abs(g1)
+                n0 = 0.0
+                if x0 > inv_rho:
+                    n0 = x0 - inv_rho
+                elif x0 < -inv_rho:
+                    n0 = x0 + inv_rho
+                n1 = 0.0
+                if x1 > inv_rho:
+                    n1 = x1 - inv_rho
+                elif x1 < -inv_rho:
+                    n1 = x1 + inv_rho
+            dw[0, i, j] = n0 - w0
+            dw[1, i, j] = n1 - w1
+            uw[0, i, j] += r0 - n0
+            uw[1, i, j] += r1 - n1
+            w[0, i, j] = n0
+            w[1, i, j] = n1
+            s_gw += (g0 - n0) ** 2 + (g1 - n1) ** 2
+            qv[i, j] = relax * fij + keep * v[i, j] + uv[i, j]
+    return s_gw, tv, s_g
+
+
+@numba.njit(cache=True, nogil=True)
+def fused_v_step(f, v_old, v_new, uv, dw, w, uw, extra_dual, extra_rhs, rhs, rho, sigma,
+                 relax, periodic):  # pragma: no cover - compiled
+    """The data block's dual update, the residuals and the next f-step right-hand side.
+
+    ``uv ← uv + relax f + (1 − relax) v_old − v_new``; the dual residual
+    ``ρ Dᵀ dw + σ (v_new − v_old) + extra_dual`` and the next right-hand side
+    ``rhs = ρ Dᵀ(w − uw) + σ (v_new − uv) + extra_rhs`` (``extra_*`` carry the
+    ``p ≥ 0`` split when there is one).  Returns ``(‖f − v_new‖², ‖dual‖²)``.
+    """
+    ny, nx = f.shape
+    keep = 1.0 - relax
+    s_fv = 0.0
+    s_d = 0.0
+    for i in range(ny):
+        for j in range(nx):
+            vn = v_new[i, j]
+            vo = v_old[i, j]
+            u = uv[i, j] + relax * f[i, j] + keep * vo - vn
+            uv[i, j] = u
+            s_fv += (f[i, j] - vn) ** 2
+            d = (rho * _adjoint_at(dw, i, j, ny, nx, periodic) + sigma * (vn - vo)
+                 + extra_dual[i, j])
+            s_d += d * d
+            a = (_adjoint_at(w, i, j, ny, nx, periodic)
+                 - _adjoint_at(uw, i, j, ny, nx, periodic))
+            rhs[i, j] = rho * a + sigma * (vn - u) + extra_rhs[i, j]
+    return s_fv, s_d
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _gram_lower(ptr, ind, val, t_ptr, t_ind, t_val, out):  # pragma: no cover - compiled
+    m = ptr.size - 1
+    for i in numba.prange(m):
+        for s in range(ptr[i], ptr[i + 1]):
+            k = ind[s]
+            a = val[s]
+            for t in range(t_ptr[k], t_ptr[k + 1]):
+                j = t_ind[t]
+                if j > i:
+                    break  # rows of a column are sorted: the rest is the upper triangle
+                out[i, j] += a * t_val[t]
+
+
+def ray_gram(A) -> np.ndarray:
+    """The lower triangle of ``A Aᵀ`` (dense m × m, zeros above the diagonal) of a ray matrix.
+
+    Computed from the rays that share each cell: work Σ_cells (rays through
+    the cell)², memory one dense m × m array, where scipy's sparse product
+    builds a nearly dense sparse matrix first.  LAPACK's Cholesky routines
+    read only this triangle.
+    """
+    A = sp.csr_array(A)
+    A.sort_indices()
+    At = sp.csr_array(A.T)
+    At.sort_indices()
+    m = A.shape[0]
+    out = np.zeros((m, m))
+    parts = [np.ascontiguousarray(x, dtype=dt) for x, dt in (
+        (A.indptr, np.int64), (A.indices, np.int64), (A.data, np.float64),
+        (At.indptr, np.int64), (At.indices, np.int64), (At.data, np.float64))]
+    _gram_lower(*parts, out)
+    return out

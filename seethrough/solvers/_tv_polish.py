@@ -193,10 +193,15 @@ def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
     lb, yy, zz = -math.inf, None, None
     # Two starting fields on the free edges: ADMM's multiplier, and zero (whose
     # minimum-norm correction is the smoothest flow); the better bound is kept.
-    starts = [np.clip(z, -1.0, 1.0).ravel(), np.zeros(flat.size)]
-    if _FISTA:
-        starts.append(dual_field(s, x, n_iter=_FISTA)[0].ravel())
-    for start in starts:
+    # The FISTA field is the costly start (half the run at 128²): computed only when the
+    # two cheap ones fail to certify.
+    def starts():
+        yield np.clip(z, -1.0, 1.0).ravel()
+        yield np.zeros(flat.size)
+        if _FISTA:  # the costly start: only when the two cheap ones do not certify
+            yield dual_field(s, x, n_iter=_FISTA)[0].ravel()
+
+    for start in starts():
         zc = start.copy()
         zc[nz] = np.sign(flat[nz])
         zc = zc.reshape(2, *shape)

@@ -45,10 +45,10 @@ from seethrough.solvers._tv_data import (
 from seethrough.solvers._tv_dual import dual_field
 from seethrough.solvers._tv_kernels import (
     LaplacianSolver,
+    fused_v_step,
+    fused_w_step,
     grad,
     grad_adjoint,
-    shrink_aniso,
-    shrink_iso,
     tv_value,
 )
 from seethrough.solvers._tv_polish import polish
@@ -471,7 +471,6 @@ class _ADMM:
     def run(self, *, x0, max_iter, callback):
         ny, nx = self.shape
         periodic, iso = self.periodic, self.isotropic
-        shrink = shrink_iso if iso else shrink_aniso
         keep = self.keep
         zero = self.zero_flat.reshape(self.shape)
         eq = self.constraint == "equality"
@@ -523,13 +522,14 @@ class _ADMM:
         if converged:
             max_iter = 0
         next_polish = 0
+        qv_full = np.empty(self.shape)
+        dw = np.empty_like(w)
+        no_extra = np.zeros(self.shape)
+        extra_dual = extra_rhs = no_extra
+        rhs = self._rhs(w, uw, v, uv, p, up, rho, sigma)
+        c = 2 * sigma if has_p else sigma
         for it in range(1, max_iter + 1):
             # ---- block 1: f (and s for ball / penalty)
-            rhs = rho * grad_adjoint(w - uw, periodic) + sigma * (v - uv)
-            c = sigma
-            if has_p:
-                rhs += sigma * (p - up)
-                c = 2 * sigma
             f = self.lap.solve(rhs, rho, c)
             if not eq:
                 q = t - ut
@@ -539,13 +539,10 @@ class _ADMM:
                     d = q - self.b
                     nd = float(np.linalg.norm(d))
                     s = self.b + d * (self.eps / nd) if nd > self.eps else q
-            # ---- block 2 with over-relaxation
-            g = grad(f, periodic)
-            gr = _RELAX * g + (1 - _RELAX) * w
-            fr_v = _RELAX * f + (1 - _RELAX) * v
-            w_old, v_old = w, v
-            w = shrink(gr + uw, 1.0 / rho)
-            qv = (fr_v + uv).ravel()[keep]
+            # ---- block 2 with over-relaxation: w (shrinkage, fused), then the data step
+            s_gw, tv_g, s_g = fused_w_step(f, w, uw, v, uv, qv_full, dw, 1.0 / rho, _RELAX,
+                                         periodic, iso)
+            qv = qv_full.ravel()[keep]
             if eq:
                 v_u = self.proj.project(qv)
             else:
@@ -553,29 +550,29 @@ class _ADMM:
                 v_u, t_new = self.proj.project(qv, sr + ut)
                 t_old = t
                 t = t_new
-            v = self.embed(v_u)
-            uw += gr - w
-            uv += fr_v - v
+            v_new = self.embed(v_u)
+            r_pri2 = s_gw
             if has_p:
                 fr_p = _RELAX * f + (1 - _RELAX) * p
                 p_old = p
                 p = np.maximum(fr_p + up, 0.0)
                 up += fr_p - p
+                r_pri2 += float(np.sum((f - p) ** 2))
+                extra_dual = sigma * (p - p_old)
+                extra_rhs = sigma * (p - up)
             if not eq:
                 ut += sr - t
-            # ---- residuals (Boyd et al. §3.3)
-            r_pri2 = float(np.sum((g - w) ** 2) + np.sum((f - v) ** 2))
-            dual_vec = rho * grad_adjoint(w - w_old, periodic) + sigma * (v - v_old)
-            if has_p:
-                r_pri2 += float(np.sum((f - p) ** 2))
-                dual_vec += sigma * (p - p_old)
-            r_dual2 = float(np.sum(dual_vec**2))
+            # ---- uv, residuals (Boyd et al. §3.3) and the next right-hand side, fused
+            s_fv, r_dual2 = fused_v_step(f, v, v_new, uv, dw, w, uw, extra_dual, extra_rhs, rhs,
+                                         rho, sigma, _RELAX, periodic)
+            v = v_new
+            r_pri2 += s_fv
             if not eq:
                 r_pri2 += float(np.sum((s - t) ** 2))
                 r_dual2 += float(np.sum((sigma * (t - t_old)) ** 2))
             r_pri, r_dual = math.sqrt(r_pri2), math.sqrt(r_dual2)
             hist["iteration"].append(it)
-            hist["objective"].append(tv_value(g, iso) + self.data_term(f.ravel()[keep]))
+            hist["objective"].append(tv_g + self.data_term(f.ravel()[keep]))
             hist["primal_residual"].append(r_pri)
             hist["dual_residual"].append(r_dual)
             hist["rho"].append(rho)
@@ -599,7 +596,7 @@ class _ADMM:
                 break
             # ---- residual balancing
             if it % _BALANCE_EVERY == 0:
-                nw = max(math.sqrt(float(np.sum(g**2))), float(np.linalg.norm(w)), 1e-300)
+                nw = max(math.sqrt(s_g), float(np.linalg.norm(w)), 1e-300)
                 nu = max(float(np.linalg.norm(rho * uw)), 1e-300)
                 ratio = (r_pri / nw) / max(r_dual / nu, 1e-300)
                 if ratio > 5.0 or ratio < 0.2:
@@ -612,6 +609,8 @@ class _ADMM:
                         up /= factor
                     if not eq:
                         ut /= factor
+                    rhs = self._rhs(w, uw, v, uv, p, up, rho, sigma)
+                    c = 2 * sigma if has_p else sigma
         x = best["x"]
         if not math.isfinite(best["obj"]):
             x = self.primal_candidate(v)
@@ -630,6 +629,13 @@ class _ADMM:
         return {"x": x, "objective": objective, "n_iter": it, "converged": converged,
                 "gap": best["gap"], "history": history, "info": info, "z": best.get("z"),
                 "y_scaled": best["y"], "lower_bound": best["lb"]}
+
+    def _rhs(self, w, uw, v, uv, p, up, rho, sigma) -> np.ndarray:
+        """Right-hand side of the f-step ``(ρ DᵀD + c I) f = rhs``."""
+        rhs = rho * grad_adjoint(w - uw, self.periodic) + sigma * (v - uv)
+        if p is not None:
+            rhs += sigma * (p - up)
+        return rhs
 
     def _check(self, best, *, v, z, lam_v, w, do_polish) -> None:
         """Certificate at the ADMM iterate, then (anisotropic) the polished face."""

@@ -1,0 +1,111 @@
+"""The fused ADMM sweeps and the ray Gram kernel of the fast TV solver, against dense algebra."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from seethrough import Grid
+from seethrough.operators import difference_matrix
+from seethrough.rays import ray_matrix
+from seethrough.sampling import sample
+from seethrough.solvers._tv_blas import _handles, single_thread_blas, threaded_blas
+from seethrough.solvers._tv_kernels import fused_v_step, fused_w_step, ray_gram
+
+SHAPES = [(1, 1), (1, 5), (2, 2), (3, 1), (2, 3), (7, 9), (16, 12)]
+
+
+def _dense_d(shape, periodic):
+    """D = [Dh; Dv] as a dense matrix on the row-major cell order (Eq. 16)."""
+    ny, nx = shape
+    b = "periodic" if periodic else "neumann"
+    dh = sp.kron(sp.eye(ny), difference_matrix(nx, b))
+    dv = sp.kron(difference_matrix(ny, b), sp.eye(nx))
+    return sp.vstack([dh, dv]).toarray()
+
+
+def _shrink(x, t, iso):
+    """Prox of t‖·‖₁ (componentwise) or of t Σ_cells ‖·‖₂ (per cell), written out."""
+    if not iso:
+        return np.sign(x) * np.maximum(np.abs(x) - t, 0.0)
+    out = np.zeros_like(x)
+    for i in range(x.shape[1]):
+        for j in range(x.shape[2]):
+            v = x[:, i, j]
+            n = np.linalg.norm(v)
+            if n > t:
+                out[:, i, j] = (1 - t / n) * v
+    return out
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+@pytest.mark.parametrize("periodic", [True, False])
+@pytest.mark.parametrize("iso", [True, False])
+def test_fused_sweeps_match_dense_admm_updates(shape, periodic, iso) -> None:
+    rng = np.random.default_rng(sum(shape) + 2 * periodic + iso)
+    ny, nx = shape
+    D = _dense_d(shape, periodic)
+    absent = ~np.any(D != 0, axis=1).reshape(2, ny, nx)  # Neumann: no difference there
+    f, v, uv = (rng.standard_normal(shape) for _ in range(3))
+    w, uw = (np.where(absent, 0.0, rng.standard_normal((2, ny, nx))) for _ in range(2))
+    rho, sigma, relax = 1.7, 0.9, 1.6
+
+    g = (D @ f.ravel()).reshape(2, ny, nx)
+    gr = relax * g + (1 - relax) * w
+    w_new = _shrink(gr + uw, 1 / rho, iso)
+    uw_new = uw + gr - w_new
+    qv = relax * f + (1 - relax) * v + uv
+    tv = np.hypot(g[0], g[1]).sum() if iso else np.abs(g).sum()
+
+    W, UW, QV, DW = w.copy(), uw.copy(), np.empty(shape), np.empty_like(w)
+    s_gw, tv_k, s_g = fused_w_step(f, W, UW, v, uv, QV, DW, 1 / rho, relax, periodic, iso)
+    np.testing.assert_allclose(W, w_new, atol=1e-13)
+    np.testing.assert_allclose(UW, uw_new, atol=1e-13)
+    np.testing.assert_allclose(QV, qv, atol=1e-13)
+    np.testing.assert_allclose(DW, w_new - w, atol=1e-13)
+    np.testing.assert_allclose([s_gw, tv_k, s_g],
+                               [np.sum((g - w_new) ** 2), tv, np.sum(g**2)], rtol=1e-12)
+
+    v_new, e_dual, e_rhs = (rng.standard_normal(shape) for _ in range(3))
+    uv_new = uv + relax * f + (1 - relax) * v - v_new
+    dual = rho * (D.T @ (w_new - w).ravel()) + sigma * (v_new - v).ravel() + e_dual.ravel()
+    rhs = (rho * (D.T @ (w_new - uw_new).ravel()) + sigma * (v_new - uv_new).ravel()
+           + e_rhs.ravel())
+    UV, RHS = uv.copy(), np.empty(shape)
+    s_fv, s_d = fused_v_step(f, v, v_new, UV, DW, W, UW, e_dual, e_rhs, RHS, rho, sigma, relax,
+                             periodic)
+    np.testing.assert_allclose(UV, uv_new, atol=1e-13)
+    np.testing.assert_allclose(RHS.ravel(), rhs, atol=1e-12)
+    np.testing.assert_allclose([s_fv, s_d], [np.sum((f - v_new) ** 2), dual @ dual],
+                               rtol=1e-12)
+
+
+@pytest.mark.parametrize("strategy", ["random", "coordinated"])
+def test_ray_gram_is_the_lower_triangle_of_a_at(strategy) -> None:
+    grid = Grid((24, 24))
+    tx, rx = sample(grid, strategy, rate=15.0, seed=3)
+    A = ray_matrix(grid, tx, rx)
+    Ad = A.toarray()
+    dense = Ad @ Ad.T
+    got = ray_gram(A)
+    np.testing.assert_allclose(got, np.tril(dense), rtol=1e-13, atol=1e-13)
+
+
+def test_ray_gram_handles_empty_rows_and_unsorted_input() -> None:
+    Ad = np.array([[0.0, 2.0, 1.0], [0.0, 0.0, 0.0], [3.0, 0.0, 4.0]])
+    A = sp.csr_array((np.array([1.0, 2.0, 4.0, 3.0]), np.array([2, 1, 2, 0]),
+                      np.array([0, 2, 2, 4])), shape=(3, 3))  # column indices unsorted
+    np.testing.assert_allclose(ray_gram(A), np.tril(Ad @ Ad.T))
+
+
+@pytest.mark.skipif(not _handles(), reason="no OpenBLAS found to set threads on")
+def test_threaded_blas_restores_the_outer_count_inside_a_single_thread_block() -> None:
+    get = _handles()[0][0]
+    before = int(get())
+    with single_thread_blas():
+        assert int(get()) == 1
+        with threaded_blas():
+            assert int(get()) == before
+        assert int(get()) == 1
+    assert int(get()) == before
