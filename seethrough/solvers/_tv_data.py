@@ -106,7 +106,9 @@ class AffineProjector:
             piv = piv - 1
             keep = piv[:rank]  # pivot order, so that the factor's leading block applies
             dep = piv[rank:]
-            L11 = np.tril(c[:rank, :rank])
+            # Only the lower triangle is read by the triangular solves; the leading block
+            # is copied (contiguous) only when rows were dropped.
+            L11 = c if rank == c.shape[0] else np.asfortranarray(c[:rank, :rank])
             if dep.size:
                 # K holds one triangle: K[i, j] for i >= j.
                 coef = sla.cho_solve((L11, True), K[np.maximum.outer(keep, dep),

@@ -27,7 +27,7 @@ from seethrough.solvers._tv_dual import dual_field
 from seethrough.solvers._tv_kernels import grad, grad_adjoint
 
 # FISTA iterations for the face dual (measured: 64² coordinated certified at it 20, not 70).
-_FISTA = 100
+_FISTA = 20
 
 
 def _edge_ends(shape: tuple[int, int], periodic: bool) -> tuple[np.ndarray, np.ndarray,
@@ -199,7 +199,7 @@ def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
         yield np.clip(z, -1.0, 1.0).ravel()
         yield np.zeros(flat.size)
         if _FISTA:  # the costly start: only when the two cheap ones do not certify
-            yield dual_field(s, x, n_iter=_FISTA)[0].ravel()
+            yield dual_field(s, x, n_iter=_FISTA, z0=np.clip(z, -1.0, 1.0))[0].ravel()
 
     for start in starts():
         zc = start.copy()
