@@ -26,7 +26,8 @@ from seethrough.solvers._tv_certificate import Repairer
 from seethrough.solvers._tv_dual import dual_field
 from seethrough.solvers._tv_kernels import grad, grad_adjoint
 
-# FISTA iterations for the face dual (measured: 64² coordinated certified at it 20, not 70).
+# FISTA iterations for the face dual, started from ADMM's multiplier (measured: 20 certify 64²
+# coordinated at ADMM iteration 20 in 0.063 s; 100 from z = 0 took 0.1 s, 5-10 delay it to 40-70).
 _FISTA = 20
 
 
