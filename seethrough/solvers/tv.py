@@ -183,9 +183,12 @@ def tv(
     with rank detection for duplicate / empty rows) or onto the graph
     ``{(v, t): t = A v}`` followed by the prox of the ball / penalty.  Zero
     cells are pinned in the data step.  ρ = σ is adapted by residual
-    balancing (Boyd et al. §3.4.1) and over-relaxation 1.6 is used.  Above
-    6000 rays the m × m Cholesky factor is replaced by conjugate gradients
-    (slow: see the benchmark ``experiments/bench_tv.py``).
+    balancing (Boyd et al. §3.4.1) and over-relaxation 1.6 is used.  The
+    shrinkage, dual updates and residuals of one iteration run as two fused
+    numba sweeps over the grid.  The m × m factor is built for up to 15,000
+    rays (1.8 GB; 256 × 256 at 15 % has 9,830 and takes 6-8 s to factor);
+    above that it is replaced by conjugate gradients, which converge too
+    slowly on rays to be useful (see ``experiments/bench_tv.py``).
 
     With ``nonneg`` the problem without ``f ≥ 0`` is solved first (a
     quarter of ``max_iter``): when its certified optimum is non-negative it
