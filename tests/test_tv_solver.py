@@ -278,3 +278,25 @@ def test_callback_sees_every_iteration() -> None:
     tv(np.eye(4), [0.0, 1.0, 1.0, 0.0], (2, 2), callback=lambda k, x: seen.append((k, x.shape)))
     assert seen and seen[0] == (1, (2, 2)) and [k for k, _ in seen] == list(
         range(1, len(seen) + 1))
+
+
+@pytest.mark.parametrize(("norm", "constraint"), [("anisotropic", "equality"),
+                                                  ("isotropic", "equality"),
+                                                  ("anisotropic", "ball")])
+def test_conjugate_gradient_data_step_above_the_factor_limit(monkeypatch, norm,
+                                                             constraint) -> None:
+    # The path taken above DIRECT_MAX_ROWS rays (no m x m factor), forced on a small
+    # problem: it warns that it is slow and still reaches the cvxpy optimum.
+    import seethrough.solvers._tv_data as tv_data
+
+    monkeypatch.setattr(tv_data, "DIRECT_MAX_ROWS", 3)
+    grid, A, alpha, rng = _instance(11, 8, 8, 0.4)
+    b = A @ alpha.ravel()
+    kwargs = {"norm": norm, "constraint": constraint}
+    if constraint == "ball":
+        b = b + 0.05 * rng.standard_normal(b.size)
+        kwargs["eps"] = 0.05 * np.sqrt(b.size)
+    ref = formulations.tv(A, b, grid, **kwargs)
+    with pytest.warns(RuntimeWarning, match="conjugate gradients"):
+        out = tv(A, b, grid, tol=1e-7, max_iter=20000, **kwargs)
+    _check_against(ref, out, A, b, kwargs=kwargs)

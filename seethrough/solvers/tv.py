@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -37,6 +38,7 @@ from seethrough.solution import INFEASIBLE, MAX_ITER, OPTIMAL, Solution, warn_no
 from seethrough.solvers._tv_blas import single_thread_blas
 from seethrough.solvers._tv_certificate import Repairer, certify, dual_value
 from seethrough.solvers._tv_data import (
+    DIRECT_MAX_ROWS,
     AffineProjector,
     GraphProjector,
     InconsistentData,
@@ -245,6 +247,12 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
         return Solution(x=np.full(grid.shape, np.nan), objective=math.nan, status=INFEASIBLE,
                         n_iter=0, solve_time=time.perf_counter() - t_start, solver=SOLVER_NAME,
                         info={"message": msg, "inconsistent_rows": err.rows})
+    if not solver.proj.direct:
+        warnings.warn(
+            f"{SOLVER_NAME}: m = {A.shape[0]} rays exceed the {DIRECT_MAX_ROWS} for which the "
+            "m x m factor is built; the data step uses conjugate gradients, which converge "
+            "slowly on rays (minutes per iteration on 512 x 512)", RuntimeWarning,
+            stacklevel=3)
     result = None
     if nonneg and max_iter > 0:
         # Solve the relaxation without f >= 0 first: when its certified optimum is
