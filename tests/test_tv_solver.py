@@ -300,3 +300,19 @@ def test_conjugate_gradient_data_step_above_the_factor_limit(monkeypatch, norm,
     with pytest.warns(RuntimeWarning, match="conjugate gradients"):
         out = tv(A, b, grid, tol=1e-7, max_iter=20000, **kwargs)
     _check_against(ref, out, A, b, kwargs=kwargs)
+
+
+def test_nonneg_equality_returns_a_feasible_point_with_a_valid_gap_when_stopped_early() -> None:
+    # Isotropic + f >= 0 + equality converges slowly; stopped at max_iter, the answer must
+    # still be exactly feasible and its certified gap must bound the true one (cvxpy).
+    ref = reference.load("fig13-16-coordinated-noiseless")
+    key = "isotropic-equality-periodic-nonneg"
+    sol = ref.solutions[key]
+    with pytest.warns(ConvergenceWarning):
+        out = tv(ref.A, ref.b, ref.grid, max_iter=3000, **sol.kwargs)
+    assert out.status == MAX_ITER
+    x = out.x.ravel()
+    assert x.min() >= 0.0
+    assert np.linalg.norm(ref.A @ x - ref.b) <= 1e-9 * np.linalg.norm(ref.b)
+    true_gap = (out.objective - sol.objective) / sol.objective
+    assert -1e-8 <= true_gap <= out.info["gap"] < 0.05

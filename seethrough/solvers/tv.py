@@ -388,17 +388,26 @@ class _ADMM:
         """A feasible point near the ADMM iterate ``v`` (pinned zero cells)."""
         x_u = v.ravel()[self.keep].copy()
         if self.constraint == "equality":
+            v_u = x_u
             x_u = self.proj.project(x_u)
             if self.nonneg:
                 # Alternating projections onto {A x = b} and {x >= 0}, ending on the
                 # bound; their residual is checked by feasible().
+                tol_r = 1e-10 * max(float(np.linalg.norm(self.b)), 1e-300)
                 for _ in range(20):
                     x_u = np.maximum(x_u, 0.0)
-                    if self.data_residual(x_u) <= 1e-10 * max(float(np.linalg.norm(self.b)),
-                                                             1e-300):
+                    if self.data_residual(x_u) <= tol_r:
                         break
                     x_u = self.proj.project(x_u)
                 x_u = np.maximum(x_u, 0.0)
+                if self.data_residual(x_u) > tol_r:
+                    # Geometric back-off (every 1.25× more calls), so that the dense
+                    # solves cost a bounded fraction of the run.
+                    self._n_candidates = getattr(self, "_n_candidates", 0) + 1
+                    if self._n_candidates >= getattr(self, "_next_support", 0):
+                        self._next_support = max(self._n_candidates + 1,
+                                                 int(1.25 * self._n_candidates))
+                        x_u = self._support_point(v_u, x_u, tol_r)
             return self.embed(x_u)
         if self.nonneg:
             x_u = np.maximum(x_u, 0.0)
@@ -417,6 +426,35 @@ class _ADMM:
                     lam = min(1.0, lam * (1 + 1e-9) + 1e-15)
                     x_u = (1 - lam) * x_u + lam * self._x_ls
         return self.embed(x_u)
+
+    def _support_point(self, v_u: np.ndarray, x_u: np.ndarray, tol_r: float) -> np.ndarray:
+        """A point of {A x = b, x ≥ 0} on the support of ``x_u``, or ``x_u`` if none is found.
+
+        Alternating projections converge slowly once many cells sit on the bound
+        (measured: no feasible point in 20,000 iterations on a 16 × 16 isotropic
+        problem).  Here the cells outside the support are pinned to 0 and ``v`` is
+        projected exactly onto ``{A_F x_F = b}`` (least squares when the support
+        has fewer cells than rays); cells that come out negative leave the support.
+        """
+        A = self.A_u
+        support = np.flatnonzero(x_u > 0)
+        for _ in range(5):
+            if support.size == 0:
+                break
+            A_F = A[:, support].toarray()
+            if support.size <= A.shape[0]:
+                x_F = np.linalg.lstsq(A_F, self.b, rcond=None)[0]
+            else:
+                r = A_F @ v_u[support] - self.b
+                x_F = v_u[support] - A_F.T @ np.linalg.lstsq(A_F @ A_F.T, r, rcond=None)[0]
+            cand = np.zeros_like(x_u)
+            cand[support] = np.maximum(x_F, 0.0)
+            if x_F.min(initial=0.0) >= 0.0:
+                if self.data_residual(cand) <= tol_r:
+                    return cand
+                break
+            support = support[x_F > 0]
+        return x_u
 
     # --------------------------------------------------------- certificates
     def multipliers_from_field(self, z: np.ndarray, lam_v: np.ndarray) -> list[np.ndarray]:
