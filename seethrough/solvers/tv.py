@@ -63,6 +63,8 @@ _RELAX = 1.6  # over-relaxation of ADMM (Eckstein & Bertsekas 1992), 1.5-1.8 is 
 _CHECK_EVERY = 10  # iterations between certificate / polish attempts
 _BALANCE_EVERY = 10  # iterations between penalty adaptations (residual balancing)
 _SIGMA_RATIO = 1.0  # sigma / rho of the data split (measured: 0.3-10 change little)
+_SETTLED_GAP = 0.05  # nonneg: the relaxation is near its optimum ...
+_BINDING = 1e-2  # ... and f >= 0 binds: stop it and go on with the bound
 
 
 def _validate(A, b, grid, norm, constraint, eps, mu, boundary, zero, nonneg, x0, tol, max_iter,
@@ -258,10 +260,13 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
         # Solve the relaxation without f >= 0 first: when its certified optimum is
         # non-negative it is optimal for the constrained problem too (λ = 0 is a valid
         # bound multiplier), and the relaxation converges much faster than the ADMM
-        # with the extra split.  Otherwise continue from it with the bound.
+        # with the extra split.  Otherwise continue from it with the bound; the
+        # relaxation is cut short once it is near its optimum (certified gap 5 %) and
+        # clearly negative (below -1 % of its peak), where f >= 0 is binding anyway
+        # (measured on the demo's 48 x 48 problems: 900-1,250 relaxation iterations saved).
         solver.nonneg = False
         budget = max(min(max_iter, 50), max_iter // 4)
-        relaxed = solver.run(x0=x0, max_iter=budget, callback=callback)
+        relaxed = solver.run(x0=x0, max_iter=budget, callback=callback, stop_if_negative=True)
         x_r = relaxed["x"]
         top = float(np.abs(x_r).max(initial=0.0))
         solver.nonneg = True
@@ -517,7 +522,7 @@ class _ADMM:
         return y_r + (t / beta) * pnb
 
     # ------------------------------------------------------------------ run
-    def run(self, *, x0, max_iter, callback):
+    def run(self, *, x0, max_iter, callback, stop_if_negative=False):
         ny, nx = self.shape
         periodic, iso = self.periodic, self.isotropic
         keep = self.keep
@@ -571,6 +576,7 @@ class _ADMM:
         if converged:
             max_iter = 0
         next_polish = 0
+        binding = False
         qv_full = np.empty(self.shape)
         dw = np.empty_like(w)
         no_extra = np.zeros(self.shape)
@@ -638,10 +644,13 @@ class _ADMM:
                 gap_now = best["gap"]
                 if best["gap"] <= self.tol:
                     converged = True
+                elif stop_if_negative and best["gap"] <= _SETTLED_GAP:
+                    xb = best["x"]
+                    binding = xb.min(initial=0.0) < -_BINDING * float(np.abs(xb).max(initial=0.0))
             hist["gap"].append(gap_now)
             if callback is not None:
                 callback(it, v.copy())
-            if converged:
+            if converged or binding:
                 break
             # ---- residual balancing
             if it % _BALANCE_EVERY == 0:
