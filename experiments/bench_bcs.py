@@ -29,10 +29,14 @@ The map is ``seethrough.maps.builtin_map("fig13", shape)`` with α = x
 "random", rate=15, seed=s)`` and ``seethrough.rays.ray_matrix``; the data are
 noiseless, ỹ = Φα.
 
-Threads: the figures depend on the BLAS / FFT / numba threads.  On a shared
-machine, run with ``OPENBLAS_NUM_THREADS=1 NUMBA_NUM_THREADS=1`` (oversubscribed
-multi-threaded BLAS can be 10× slower and erratic); the table records the
-setting and the load average.
+Threads: the figures depend on the BLAS / FFT / numba threads.  The reports
+are made with ``OPENBLAS_NUM_THREADS=1 NUMBA_NUM_THREADS=2`` on a 2-core
+machine: the solver's numba kernels use both cores, BLAS one.  Two BLAS
+threads make the m = 614 Cholesky slower there, not faster, and BLAS threads
+waiting for work compete with numba's (oversubscribed multi-threaded BLAS can
+be 10× slower and erratic); the dense-Woodbury baseline gains about 1.2× from
+a second BLAS thread.  The FFTs run on one thread.  The table records the
+setting (and the numba thread count actually used) and the load average.
 
 Run ``python -m experiments.bench_bcs`` (``--quick`` for a short check;
 ``--force`` to overwrite ``reports/bench_bcs.csv`` / ``.md``).
@@ -50,6 +54,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 import pandas as pd
 import scipy.linalg as sla
@@ -203,6 +208,7 @@ def _environment() -> dict[str, Any]:
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
     return {"blas_threads": os.environ.get("OPENBLAS_NUM_THREADS", "default"),
             "numba_threads": os.environ.get("NUMBA_NUM_THREADS", "default"),
+            "numba_threads_used": numba.get_num_threads(),
             "load_avg_1min": load}
 
 
@@ -373,7 +379,8 @@ def summary(df: pd.DataFrame) -> str:
         med = part.groupby(keys, sort=False)[cols].median(numeric_only=True).reset_index()
         parts.append(f"## {section}\n\n" + _markdown_table(med))
     env = df.iloc[0]
-    parts.append(f"BLAS threads: {env['blas_threads']}, numba threads: {env['numba_threads']}, "
+    parts.append(f"BLAS threads: {env['blas_threads']}, numba threads: {env['numba_threads']} "
+                 f"({env['numba_threads_used']} used), "
                  f"1-min load average at start: {env['load_avg_1min']:.2f}.")
     return "\n\n".join(parts) + "\n"
 

@@ -360,3 +360,85 @@ def test_repeated_rays_with_factor(sigma0):
         expected = np.sqrt(np.sum((y - A @ mu) ** 2) / len(y))
         assert sol.info["sigma0_next"] == pytest.approx(expected, rel=1e-8)
         assert expected > 0.01
+
+
+def _large_sparse_instance(seed, m=60):
+    # 36 × 36 = 1296 cells > DENSE_MAX with ζ = 0.3 cells: S is truncated (method "sparse").
+    rng = np.random.default_rng(seed)
+    g = Grid((36, 36))
+    A = sp.random_array((m, g.n), density=0.05, random_state=rng, format="csr").toarray()
+    y = A @ (rng.random(g.n) < 0.1)
+    return g, A, y, rng
+
+
+def test_sparse_path_pivoted_with_collapsed_dead_and_repeated_rays():
+    # Truncated S, σ₀ = 0, a ray that meets no cell, a repeated ray, and a ray through cells
+    # whose σ_k have collapsed (C_ii far below the pivot floor): the pivoted factor and the
+    # selected inverse in pivot order must give the noiseless limit RAᵀ(ARAᵀ)⁺y.
+    g, A, y, rng = _large_sparse_instance(21)
+    sigma = np.exp(0.3 * rng.standard_normal(g.n))
+    collapsed = np.zeros(g.n)
+    collapsed[[5, 6, 7]] = 1.0
+    sigma[[5, 6, 7]] = 1e-9
+    A[:, [5, 6, 7]] = 0.0
+    A = np.vstack([A, np.zeros(g.n), A[3], collapsed])
+    y = np.concatenate([y, [0.0], [y[3]], [0.0]])
+    sigma[100:140] = 0.0  # pinned cells: rows of W that are never needed
+    S = dense_S(g, 0.3, np.arange(g.n))
+    mean_ref, Sigma_ref = textbook_posterior(A, y, S, sigma, 0.0)
+    mean, var = posterior(A, y, g, zeta=0.3, sigma0=0.0, sigma=sigma.reshape(g.shape),
+                          correlation_tol=1e-12)
+    np.testing.assert_allclose(mean.ravel(), mean_ref, rtol=0, atol=1e-8 * np.abs(mean_ref).max())
+    np.testing.assert_allclose(var.ravel(), np.diag(Sigma_ref), rtol=0,
+                               atol=1e-8 * np.diag(Sigma_ref).max())
+
+
+@pytest.mark.parametrize("sigma0", [0.0, 0.3])
+def test_sparse_pattern_reused_after_pinning(sigma0):
+    # W's pattern is built for the active cells and reused for a subset of them: a second
+    # posterior on the same engine with more σ_k = 0 must equal a fresh computation.
+    from seethrough.correlation import correlation
+    from seethrough.solvers._bcs_engine import PosteriorEngine
+
+    g, A, y, rng = _large_sparse_instance(22)
+    S = correlation(g, 0.3, method="sparse", tol=1e-12)
+    engine = PosteriorEngine(sp.csr_array(A), y, S)
+    sigma = np.exp(0.3 * rng.standard_normal(g.n))
+    engine.posterior(sigma, sigma0)
+    sigma[rng.random(g.n) < 0.1] = 0.0  # a tenth pinned: the pattern is kept
+    again = engine.posterior(sigma, sigma0)
+    # Reference over the active cells only (R_PP is invertible there), 0 on the pinned ones.
+    on = sigma > 0
+    m_on, Sigma_on = textbook_posterior(A[:, on], y, dense_S(g, 0.3, np.flatnonzero(on)),
+                                        sigma[on], sigma0)
+    mean_ref, var_ref = np.zeros(g.n), np.zeros(g.n)
+    mean_ref[on], var_ref[on] = m_on, np.diag(Sigma_on)
+    np.testing.assert_allclose(again.mean, mean_ref, rtol=0, atol=1e-8 * np.abs(mean_ref).max())
+    np.testing.assert_allclose(again.var, var_ref, rtol=0, atol=1e-8 * var_ref.max())
+    fresh = PosteriorEngine(sp.csr_array(A), y, S).posterior(sigma, sigma0)
+    np.testing.assert_allclose(again.mean, fresh.mean, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(again.var, fresh.var, rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("density", [0.02, 0.5])
+def test_fft_path_with_fixed_cells(density):
+    # S exact (FFT representation) on a subset of the cells; short rays take the
+    # kernel-table product, long ones the transforms: both must be Eq. 11.
+    rng = np.random.default_rng(23)
+    g = Grid((36, 36))
+    zero = rng.random(g.shape) < 0.2
+    unknown = np.flatnonzero(~zero.ravel())
+    A = sp.random_array((40, g.n), density=density, random_state=rng, format="csr").toarray()
+    A[:, zero.ravel()] = 0.0
+    y = A @ (rng.random(g.n) < 0.1)
+    sigma = np.exp(0.3 * rng.standard_normal(g.shape))
+    for sigma0 in (0.0, 0.2):
+        mean_ref, Sigma_ref = textbook_posterior(A[:, unknown], y, dense_S(g, 2.0, unknown),
+                                                 sigma.ravel()[unknown], sigma0)
+        mean, var = posterior(A, y, g, zeta=2.0, sigma0=sigma0, sigma=sigma, zero=zero,
+                              correlation_method="fft")
+        np.testing.assert_allclose(mean.ravel()[unknown], mean_ref, rtol=0,
+                                   atol=1e-8 * np.abs(mean_ref).max())
+        np.testing.assert_allclose(var.ravel()[unknown], np.diag(Sigma_ref), rtol=0,
+                                   atol=1e-8 * np.diag(Sigma_ref).max())
+        assert np.all(mean[zero] == 0) and np.all(var[zero] == 0)

@@ -9,21 +9,26 @@ of which needs R⁻¹ (so σ₀ = 0 and σ_k = 0 are allowed):
 measurement space (m ≤ p, p = number of cells with σ_k > 0)
     α̂ = R Aᵀ C⁻¹ y,   Σ = R − R Aᵀ C⁻¹ A R   (Woodbury).
     Rays that meet no active cell ("dead": K_ii = 0) are left out of C.  C
-    is factored by Cholesky.  If a pivot falls below the floor
-    τ = PIVOT_FLOOR · max_i C_ii (C numerically singular: σ₀ = 0 with
-    dependent rays, or rays whose cells all have σ_k ≈ 0), C is refactored
-    with complete pivoting (LAPACK dpstrf), which stops at the first pivot
-    ≤ τ: the rays reached form a set s with C_ss well conditioned, the
-    others ("dropped") are numerically combinations of them.  α̂ and Σ are then
-    the posterior given the rays s (for consistent data the same as with the
-    pseudo-inverse, α̂ = RAᵀ(ARAᵀ)⁺y).  With S applied by FFT (or dense)
-    W = S Uᵀ is dense and diag Σ = σ² ∘ (1 − colsum((L⁻¹ W_s)²)), with L⁻¹
-    the inverse of the floored triangular factor (dtrtri; for triangular
-    matrices a product with the computed inverse is as accurate as
-    substitution, Du Croz & Higham 1992, and runs at level-3 speed); with a
-    truncated (sparse) S, W is sparse and diag Σ reads C_ss⁻¹ = L⁻ᵀL⁻¹
-    (dpotri, from the same floored factor) only at the pairs of rays that
-    meet in each row of W.  Neither R nor an unfloored C is ever inverted.
+    is factored by Cholesky, C = LLᵀ (stored as U = Lᵀ).  If a pivot falls
+    below the floor τ = PIVOT_FLOOR · max_i C_ii (C numerically singular:
+    σ₀ = 0 with dependent rays, or rays whose cells all have σ_k ≈ 0), C is
+    refactored with complete pivoting (LAPACK dpstrf), which stops at the
+    first pivot ≤ τ: the rays reached form a set s with C_ss well
+    conditioned, the others ("dropped") are numerically combinations of
+    them.  A pivot never exceeds its C_ii, so when some C_ii ≤ τ the
+    unpivoted attempt is skipped (it would fail).  α̂ and Σ are then the
+    posterior given the rays s (for consistent data the same as with the
+    pseudo-inverse, α̂ = RAᵀ(ARAᵀ)⁺y).  K is symmetric and only its lower
+    triangle is formed.  With S applied by FFT (or dense) W = S Uᵀ is dense
+    and diag Σ = σ² ∘ (1 − colsum((L⁻¹ W_s)²)), with L⁻¹ the inverse of the
+    floored triangular factor (blocked inversion by halves, dtrtri on the
+    small blocks; for triangular matrices a product with the computed
+    inverse is as accurate as substitution, Du Croz & Higham 1992, and runs
+    at level-3 speed); with a truncated (sparse) S, W is sparse and diag Σ
+    reads C_ss⁻¹ = L⁻ᵀL⁻¹ (dlauum of the same inverse) only at the pairs of
+    rays that meet in each row of W.  W's sparsity pattern depends only on
+    which σ_k are > 0: it is built once and each iteration recomputes its
+    values.  Neither R nor an unfloored C is ever inverted.
 
 cell space (p < m)
     with S_PP = L_F L_Fᵀ (Cholesky of the correlation of the active cells, or
@@ -49,7 +54,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 from scipy.linalg import blas, lapack
 
-from seethrough.correlation import Correlation
+from seethrough.correlation import Correlation, kernel_table
 from seethrough.solvers import _bcs_kernels as kern
 
 PIVOT_FLOOR = 1e-13
@@ -126,6 +131,32 @@ def _repeated_rays(A: sp.csr_array) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     return repeat, origin, ratio
 
 
+_TRI_BLOCK = 128
+
+
+def _inverse_upper(U: np.ndarray) -> np.ndarray:
+    """U⁻¹ of an upper-triangular U (Fortran order, zeros below), recursively by halves.
+
+    [[U₁, U₁₂], [0, U₂]]⁻¹ = [[X₁, −X₁U₁₂X₂], [0, X₂]] with two dtrmm per level (the
+    blocked form of LAPACK's dtrtri, which at a few hundred rows is slower than this
+    recursion); blocks of at most ``_TRI_BLOCK`` rows go to dtrtri.  Zeros below.
+    """
+    n = U.shape[0]
+    if n <= _TRI_BLOCK:
+        X, info = lapack.dtrtri(U, lower=0)
+        if info != 0:  # pragma: no cover - U has a positive diagonal by construction
+            msg = f"dtrtri failed with info={info}"
+            raise RuntimeError(msg)
+        return X
+    h = n // 2
+    X = np.zeros((n, n), order="F")
+    X[:h, :h] = _inverse_upper(U[:h, :h])
+    X[h:, h:] = _inverse_upper(U[h:, h:])
+    T = blas.dtrmm(-1.0, X[:h, :h], U[:h, h:], lower=0)
+    X[:h, h:] = blas.dtrmm(1.0, X[h:, h:], T, side=1, lower=0, overwrite_b=1)
+    return X
+
+
 class PosteriorEngine:
     """Computes :class:`Posterior` for a fixed A, y and S and any σ, σ₀.
 
@@ -152,6 +183,10 @@ class PosteriorEngine:
         self._S_sparse = S.tosparse() if S.method == "sparse" else None
         self._S_parts = (kern.as_csr_parts(self._S_sparse) if self._S_sparse is not None
                          else None)
+        self._A_parts = kern.as_csr_parts(self.A)
+        self._At_parts = kern.as_csr_parts(self.At)
+        self._pattern: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._stencil: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._cell_cache: dict[str, Any] = {}
         self._repeat, self._origin, self._ratio = _repeated_rays(self.A)
         self._A2 = self.A.multiply(self.A).tocsr()
@@ -185,35 +220,92 @@ class PosteriorEngine:
 
     # ------------------------------------------------------------------ factor C
     @staticmethod
-    def _factor(C: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Cholesky of C with the pivot floor: (L_ss, kept rays s, dropped rays d)."""
-        m = C.shape[0]
-        tau = PIVOT_FLOOR * float(np.max(np.diag(C)))
+    def _factor(K: np.ndarray, sigma0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cholesky C_ss = UᵀU of C = σ₀²I + K with the pivot floor: (U, kept rays s, dropped d).
+
+        ``K`` holds K in its lower triangle and zeros above (C order), and is not
+        modified.  U is returned in Fortran order with zeros below the diagonal.
+        """
+        m = K.shape[0]
+        diag = K.diagonal() + sigma0**2
+        tau = PIVOT_FLOOR * float(np.max(diag))
         if tau <= 0:  # C == 0: no ray sees any active cell
-            return np.zeros((0, 0)), np.zeros(0, dtype=np.int64), np.arange(m)
-        L, info = lapack.dpotrf(C, lower=1, clean=1)
-        if info == 0 and float(np.min(np.diag(L))) ** 2 > tau:
-            return L, np.arange(m), np.zeros(0, dtype=np.int64)
-        c, piv, rank, info = lapack.dpstrf(C, tol=tau, lower=1)
+            return np.zeros((0, 0), order="F"), np.zeros(0, dtype=np.int64), np.arange(m)
+        # A Cholesky pivot never exceeds its C_ii (it is C_ii minus squares, and rounding
+        # keeps that order): a diagonal at or below the floor fails the unpivoted factor
+        # for sure, so it is not attempted.
+        if float(np.min(np.sqrt(diag))) ** 2 > tau:
+            C = K.copy()
+            C.flat[::m + 1] = diag
+            # C's transpose is Fortran-ordered with C in its upper triangle: factored in
+            # place, its strict lower triangle (C's zeros) stays 0.
+            U, info = lapack.dpotrf(C.T, lower=0, clean=0, overwrite_a=1)
+            if info == 0 and float(np.min(np.diag(U))) ** 2 > tau:
+                return U, np.arange(m), np.zeros(0, dtype=np.int64)
+        C = np.empty((m, m), order="F")
+        kern.symmetric_from_lower(K, sigma0**2, C)
+        c, piv, rank, info = lapack.dpstrf(C, tol=tau, lower=1, overwrite_a=1)
         if info < 0:  # pragma: no cover - LAPACK argument error
             msg = f"dpstrf failed with info={info}"
             raise RuntimeError(msg)
         order = np.asarray(piv, dtype=np.int64) - 1
-        L = np.tril(c[:rank, :rank])  # dpstrf leaves the strict upper triangle untouched
-        return L, order[:rank], np.sort(order[rank:])
+        # dpstrf leaves the strict upper triangle untouched: U = Lᵀ from the lower one.
+        return kern.lower_copy(c, rank).T, order[:rank], np.sort(order[rank:])
 
     # ------------------------------------------------------------------ measurement space
-    def _scaled(self, sigma: np.ndarray) -> tuple[sp.csr_array, sp.csr_array]:
-        """U = A D (m × n_u) and Uᵀ = D Aᵀ (n_u × m) as CSR, sharing A's sparsity."""
+    def _scaled(self, sigma: np.ndarray) -> sp.csr_array:
+        """U = A D (m × n_u) as CSR, sharing A's sparsity."""
         U = self.A.copy()
         U.data *= sigma[U.indices]
-        Ut = self.At.copy()
-        Ut.data *= np.repeat(sigma, np.diff(Ut.indptr))
-        return U, Ut
+        return U
+
+    def _apply_rows(self, Ut: sp.csr_array) -> np.ndarray:
+        """(S Utᵀ)ᵀ, dense (k × n_u), for the scaled rays Ut (k × n_u, sparse).
+
+        For the FFT representation, S is applied from its kernel table instead when that
+        costs less (the same exact S): nnz(Ut) · n multiply-adds against about
+        k · N log₂ N for the transforms on the N ≈ 4n embedding; measured on 64 × 64
+        grids, the direct form runs at about 1.5 times the rate per operation.
+        """
+        g = self.S.grid
+        n_fft = 4 * g.n
+        if (self.S.method != "fft"
+                or Ut.nnz * g.n > 1.5 * Ut.shape[0] * n_fft * math.log2(n_fft)):
+            return self.S.apply_rows(Ut)
+        if self._stencil is None:
+            kappa = kernel_table(g, self.S.zeta)
+            table = np.ascontiguousarray(np.concatenate([kappa[:, :0:-1], kappa], axis=1))
+            cy, cx = np.divmod(self.S.cells, g.nx)
+            self._stencil = (cy.astype(np.int64), cx.astype(np.int64), table)
+        cy, cx, table = self._stencil
+        out = np.empty((Ut.shape[0], self.n))
+        kern.stencil_rows(*kern.as_csr_parts(Ut), cy, cx, table, g.ny, g.nx,
+                          np.ascontiguousarray(self.S.cells, dtype=np.int64), out)
+        return out
+
+    def _w_pattern(self, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Sparsity pattern (indptr, indices) of W = S D Aᵀ, reused while σ's support allows.
+
+        Built for the active cells P (rows and inner index of S D Aᵀ in P); a pattern built
+        for a superset of the current P is still exact (the extra entries are 0).  Rebuilt
+        when P leaves the set it was built for, or has shrunk by a quarter since.
+        """
+        on = sigma > 0
+        pat = self._pattern
+        if pat is not None:
+            built_on, ptr, ind = pat
+            count = int(np.count_nonzero(built_on))
+            if np.all(built_on[on]) and np.count_nonzero(on) > 0.75 * count:
+                return ptr, ind
+        s_ptr, s_ind, _ = self._S_parts
+        b_ptr, b_ind, _ = self._At_parts
+        ptr, ind = kern.product_pattern(s_ptr, s_ind, b_ptr, b_ind, on, on, self.m)
+        ind = ind.astype(np.uint32)
+        self._pattern = (on.copy(), ptr, ind)
+        return ptr, ind
 
     def _measurement_space(self, sigma: np.ndarray, sigma0: float) -> Posterior:
         y, m = self.y, self.m
-        U, Ut = self._scaled(sigma)
         # C is built over the "core" rays: those that meet an active cell and do not
         # repeat an earlier ray.  A dead ray (K_ii = 0) adds its residual y_i and no
         # variance; a repeat j = c_j × ray i (same cells, e.g. two rays clipping one
@@ -228,59 +320,73 @@ class PosteriorEngine:
         reps = np.flatnonzero(live & repeat)
         dead = np.flatnonzero(~live)
         nc = core.size
-        Uc = sp.csr_array(U[core]) if nc < m else U
-        Utc = sp.csr_array(Ut[:, core]) if nc < m else Ut
+        # K = A R Aᵀ over the core rays, lower triangle only (zeros above).
         K = np.zeros((nc, nc))
         if self._S_sparse is not None:
-            # (n_u, nc): row k = (S D Aᵀ)_k, sparse, sorted indices.
-            ptr, ind, val = kern.sparse_product(*self._S_parts, *kern.as_csr_parts(Utc), nc)
-            W = sp.csr_array((val, ind, ptr), shape=(self.n, nc))
-            kern.sparse_sparse_gram(*kern.as_csr_parts(Uc), *kern.as_csr_parts(W), K)
+            # W = S D Aᵀ (n_u × m, all rays), sparse with sorted rows, on a fixed pattern.
+            w_ptr, w_ind = self._w_pattern(sigma)
+            w_val = np.empty(w_ind.size)
+            kern.product_values(*self._S_parts, *self._At_parts, sigma, w_ptr, w_ind, m,
+                                kern.n_blocks(), w_val)
+            colpos = np.full(m, -1, dtype=np.int64)
+            colpos[core] = np.arange(nc)
+            kern.gram_lower(*self._A_parts, sigma, w_ptr, w_ind, w_val, core, colpos, K)
             Wt = None
         else:
-            Wt = self.S.apply_rows(Uc)  # (nc, n_u) dense: row i = (S D a_i)ᵀ
-            kern.sparse_dense_gram(*kern.as_csr_parts(Uc), Wt, K)
-            W = None
+            U = self._scaled(sigma)
+            Uc = sp.csr_array(U[core]) if nc < m else U
+            Wt = self._apply_rows(Uc)  # (nc, n_u) dense: row i = (S D a_i)ᵀ
+            kern.dense_gram_lower(*kern.as_csr_parts(Uc), Wt, K)
         kdiag = np.diag(K).copy()
-        K[np.diag_indices(nc)] += sigma0**2  # C = σ₀²I + K, in place (LAPACK copies it)
         if nc:
-            L, s, d = self._factor(K)  # s, d index the core rays
+            Uf, s, d = self._factor(K, sigma0)  # s, d index the core rays
         else:
-            L, s, d = np.zeros((0, 0)), core, core
-        K[np.diag_indices(nc)] = kdiag
+            Uf, s, d = np.zeros((0, 0), order="F"), core, core
         r = s.size
         ys = y[core[s]]
-        Linv = cinv = None
         if r:
-            v = sla.solve_triangular(L, ys, lower=True, check_finite=False)
-            c = sla.solve_triangular(L, v, lower=True, trans="T", check_finite=False)
-            logdet = 2.0 * float(np.sum(np.log(np.diag(L))))
-            if W is not None:
-                cinv = self._cho_inverse(L)
+            # C_ss = UᵀU: v = U⁻ᵀ y_s, c = U⁻¹ v = C_ss⁻¹ y_s.
+            v, _ = lapack.dtrtrs(Uf, ys, lower=0, trans=1)
+            c, _ = lapack.dtrtrs(Uf, v, lower=0, trans=0)
+            logdet = 2.0 * float(np.sum(np.log(np.diag(Uf))))
+            # U⁻¹ of the floored factor; products with it are as accurate as substitution
+            # for triangular matrices and run at level-3 BLAS speed.
+            X = _inverse_upper(Uf)
+            if Wt is None:
+                cinv = lapack.dlauum(X, lower=0, overwrite_c=1)[0]  # C_ss⁻¹ = X Xᵀ (upper)
                 tr_cinv = float(np.trace(cinv))
             else:
-                # L⁻¹ of the floored factor; products with it are as accurate as
-                # substitution for triangular matrices and run at level-3 BLAS speed.
-                Linv, _ = lapack.dtrtri(L, lower=1)
-                tr_cinv = float(np.einsum("ij,ij->", Linv, Linv))
+                tr_cinv = kern.lower_sumsq(X.T)
         else:
             v = c = np.zeros(0)
             logdet = tr_cinv = 0.0
-        if W is not None:
-            pos = np.full(nc, -1, dtype=np.int64)
-            pos[s] = np.arange(r)
+        if Wt is None:
+            cray = np.zeros(m)
+            cray[core[s]] = c
+            # C_ss⁻¹'s upper triangle (Fortran order) is the lower triangle of its C-order
+            # view.  After pivoting, it is reordered by ray so that the rays of each row of
+            # W, which are sorted, meet it in increasing order (row reads).
+            cinv_lower = np.zeros((1, 1))
+            order = np.arange(r)
+            if r:
+                cinv_lower = cinv.T
+                if np.any(np.diff(s) < 0):
+                    order = np.argsort(s)
+                    cinv_lower = kern.permuted_lower(cinv_lower, order)
+            pos = np.full(m, -1, dtype=np.int64)
+            pos[core[s[order]]] = np.arange(r)
             q = np.empty(self.n)
-            kern.selected_quadratic(*kern.as_csr_parts(W), pos,
-                                    cinv if r else np.zeros((0, 0)), q)
-            cfull = np.zeros(nc)
-            cfull[s] = c
-            mean = sigma * (W @ cfull)
+            wc = np.empty(self.n)
+            kern.selected_quadratic(w_ptr, w_ind, w_val, pos, cinv_lower, cray, kern.n_blocks(),
+                                    q, wc)
+            mean = sigma * wc
         else:
             Ws = Wt if r == nc else Wt[s]
             mean = sigma * (Ws.T @ c) if r else np.zeros(self.n)
             if r:
-                Z = blas.dtrmm(1.0, Linv, Ws, lower=1, overwrite_b=1)
-                q = np.einsum("ij,ij->j", Z, Z)
+                # Zᵀ = Wsᵀ U⁻¹ (n_u × r, in place of Ws) with Z = L⁻¹ Ws, L = Uᵀ.
+                Zt = blas.dtrmm(1.0, X, Ws.T, side=1, lower=0, overwrite_b=1)
+                q = np.einsum("ij,ij->j", Zt.T, Zt.T)
             else:
                 q = np.zeros(self.n)
         q = np.clip(q, 0.0, 1.0)
@@ -300,12 +406,13 @@ class PosteriorEngine:
                 src, ratio = np.zeros(0, dtype=np.int64), np.zeros(0)
             rows = np.concatenate([d, src])
             scale = np.concatenate([np.ones(d.size), ratio])
-            Kds = K[np.ix_(rows, s)] * scale[:, None]
+            # K_{rows,s} from K's lower triangle.
+            Kds = K[np.maximum.outer(rows, s), np.minimum.outer(rows, s)] * scale[:, None]
             kdd = kdiag[rows] * scale**2
             rd = y[np.concatenate([core[d], reps])] - Kds @ c
             schur = kdd
             if r:
-                G = sla.solve_triangular(L, Kds.T, lower=True, check_finite=False)
+                G = sla.solve_triangular(Uf, Kds.T, lower=False, trans="T", check_finite=False)
                 schur = schur - np.einsum("ij,ij->j", G, G)
             resid2 += float(rd @ rd)
             trace_asa += float(np.sum(np.maximum(schur, 0.0)))
@@ -315,7 +422,13 @@ class PosteriorEngine:
         logev = -0.5 * (float(v @ v) + logdet + r * _LOG_2PI)
         if sigma0 > 0 and dead.size:  # a dead ray's C row is σ₀² e_i: its own Gaussian term
             logev -= 0.5 * (r2_dead / sigma0**2 + dead.size * (math.log(sigma0**2) + _LOG_2PI))
-        quad = float(c @ (K[np.ix_(s, s)] @ c)) if r else 0.0
+        quad = 0.0
+        if r:
+            # c_sᵀ K_ss c_s = c̃ᵀ K c̃ with c̃ = c on s and 0 on the dropped rays; K.T is
+            # Fortran-ordered with K in its upper triangle.
+            cfull = np.zeros(nc)
+            cfull[s] = c
+            quad = float(cfull @ blas.dsymv(1.0, K.T, cfull, lower=0))
         return Posterior(mean, var, gamma, trace_asa, resid2, noise_dof, logev, quad, r,
                          "measurement")
 
@@ -330,18 +443,6 @@ class PosteriorEngine:
     def _row_support(self, sigma: np.ndarray) -> np.ndarray:
         """Rays with at least one active cell (σ_k > 0)."""
         return (self.A @ (sigma > 0).astype(float)) > 0
-
-    @staticmethod
-    def _cho_inverse(L: np.ndarray) -> np.ndarray:
-        """C_ss⁻¹ from its (floored) Cholesky factor, as a full symmetric array."""
-        inv, info = lapack.dpotri(L, lower=1)
-        if info != 0:  # pragma: no cover - L has a positive diagonal by construction
-            msg = f"dpotri failed with info={info}"
-            raise RuntimeError(msg)
-        # dpotri fills the lower triangle; L's strict upper triangle is zero.
-        full = inv + inv.T
-        full[np.diag_indices_from(full)] *= 0.5
-        return full
 
     # ------------------------------------------------------------------ cell space
     def _correlation_factor(self, active: np.ndarray) -> np.ndarray:

@@ -1,19 +1,35 @@
 """numba kernels of the BCS posterior (private).
 
+The sparse path (truncated S) works on W = S D Aᵀ (cells × rays) with a fixed
+sparsity pattern: the pattern depends on which σ_k are > 0, not on their
+values, so it is built once (and again only after pruning has removed many
+cells) and every EM iteration is a numeric pass over it.
+
+``product_pattern``
+    Sorted CSR pattern of S_{P,:} Aᵀ_{P,:} for a set P of active cells (Gustavson's
+    row-by-row product, symbolic part only).
+``product_values``
+    The values of W = S D Aᵀ on that pattern for the current σ.
+``gram_lower``
+    The lower triangle of K = (A D) W over a subset of the rays (K is symmetric).
 ``selected_quadratic``
-    q_k = w_kᵀ C⁻¹ w_k for every row w_k of a sparse matrix, reading C⁻¹ only
-    at the pairs of rays that meet in row k (the "selected inverse" that the
-    diagonal of Σ needs when S is sparse).
-``sparse_dense_gram``
-    K = U Wᵀ for a sparse U (m × n) and a dense W (m × n), one ray row of K at a
-    time; avoids a copy of W into the layout scipy's sparse product wants.
-``sparse_product``
-    C = A B for two CSR matrices (Gustavson's row-by-row product with a dense
-    accumulator), indices sorted in each row (monotone reads of C⁻¹ later);
-    W = S D Aᵀ when S is sparse.
-``sparse_sparse_gram``
-    K = U W for sparse U (rays × cells) and W (cells × rays), one dense row of K
-    per ray (K = A D S D Aᵀ when S is sparse).
+    q_k = w_kᵀ C⁻¹ w_k and (W c)_k for every row w_k of W, reading C⁻¹ only at
+    the pairs of rays that meet in row k (the "selected inverse" that the
+    diagonal of Σ needs when S is sparse), from one triangle of C⁻¹ (put in ray
+    order by ``permuted_lower`` after a pivoted factorisation).
+``dense_gram_lower``
+    The lower triangle of K = U Wᵀ for a sparse U (m × n) and a dense W (m × n)
+    (the FFT / dense path); avoids a copy of W into the layout scipy wants.
+``stencil_rows``
+    W = (S Uᵀ)ᵀ for a sparse U directly from the kernel table: each nonzero of a
+    ray adds shifted kernel rows, which for rays of ~√n cells costs less than
+    the two FFTs per ray of the circulant embedding.
+``symmetric_from_lower``, ``lower_copy``, ``lower_sumsq``
+    One-pass triangle copies (the full symmetric matrix, a triangle) and the
+    squared Frobenius norm of a lower triangle.
+
+Triangular kernels pair row i with row m − 1 − i in their parallel loop so that
+the threads get equal work.
 """
 
 from __future__ import annotations
@@ -21,109 +37,277 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-
-@numba.njit(cache=True, nogil=True, parallel=True)
-def selected_quadratic(indptr, indices, data, pos, cinv, out):  # pragma: no cover - numba
-    """out[k] = Σ_{s,t in row k} data[s] data[t] cinv[pos[j_s], pos[j_t]] (pos < 0: skipped)."""
-    n = indptr.size - 1
-    for k in numba.prange(n):
-        a = indptr[k]
-        b = indptr[k + 1]
-        acc = 0.0
-        for s in range(a, b):
-            i = pos[indices[s]]
-            if i < 0:
-                continue
-            vi = data[s]
-            inner = 0.5 * vi * cinv[i, i]
-            for t in range(s + 1, b):
-                j = pos[indices[t]]
-                if j >= 0:
-                    inner += cinv[i, j] * data[t]
-            acc += vi * inner
-        out[k] = 2.0 * acc
-
-
-@numba.njit(cache=True, nogil=True, parallel=True)
-def sparse_dense_gram(indptr, indices, data, W, out):  # pragma: no cover - numba
-    """out[i, j] = Σ_s data[s] W[j, indices[s]] over the nonzeros s of row i (K = U Wᵀ)."""
-    m = indptr.size - 1
-    mw = W.shape[0]
-    for j in numba.prange(mw):
-        row = W[j]
-        for i in range(m):
-            acc = 0.0
-            for s in range(indptr[i], indptr[i + 1]):
-                acc += data[s] * row[indices[s]]
-            out[i, j] = acc
-
-
-@numba.njit(cache=True, nogil=True, parallel=True)
-def sparse_sparse_gram(u_ptr, u_ind, u_val, w_ptr, w_ind, w_val, out):  # pragma: no cover
-    """out[i, :] = Σ_k U[i, k] W[k, :] for CSR U (rays × cells) and W (cells × rays).
-
-    One output row per ray, accumulated in place (it stays in cache), rays in parallel.
-    """
-    m = u_ptr.size - 1
-    for i in numba.prange(m):
-        row = out[i]
-        for s in range(u_ptr[i], u_ptr[i + 1]):
-            k = u_ind[s]
-            u = u_val[s]
-            for t in range(w_ptr[k], w_ptr[k + 1]):
-                row[w_ind[t]] += u * w_val[t]
+# Sums may be reordered (SIMD); no other fast-math licence, so NaN and inf propagate.
+_REASSOC = {"reassoc", "contract"}
 
 
 @numba.njit(cache=True, nogil=True)
-def sparse_product(a_ptr, a_ind, a_val, b_ptr, b_ind, b_val, n_cols):  # pragma: no cover
-    """CSR (indptr, indices, data) of A B, indices sorted within each row."""
-    n = a_ptr.size - 1
-    acc = np.zeros(n_cols)
+def product_pattern(s_ptr, s_ind, b_ptr, b_ind, row_on, mid_on, n_cols):  # pragma: no cover
+    """(indptr, indices) of the pattern of S B restricted to rows and inner indices "on".
+
+    Rows k with ``row_on[k]`` false are empty; an inner index l contributes only if
+    ``mid_on[l]``.  Indices are sorted within each row (monotone reads later).
+    """
+    n = s_ptr.size - 1
     mark = np.full(n_cols, -1, dtype=np.int64)
     touched = np.empty(n_cols, dtype=np.int64)
-    # Capacity: Σ_k Σ_{l in row k of A} nnz(row l of B) is an upper bound of nnz(A B).
     cap = 0
-    for s in range(a_ptr[n]):
-        r = a_ind[s]
-        cap += b_ptr[r + 1] - b_ptr[r]
-    cap = max(cap, 1)
-    ind = np.empty(cap, dtype=np.int64)
-    val = np.empty(cap)
+    for k in range(n):
+        if row_on[k]:
+            for s in range(s_ptr[k], s_ptr[k + 1]):
+                r = s_ind[s]
+                if mid_on[r]:
+                    cap += b_ptr[r + 1] - b_ptr[r]
+    ind = np.empty(max(cap, 1), dtype=np.int64)
     ptr = np.zeros(n + 1, dtype=np.int64)
     nnz = 0
     for k in range(n):
         cnt = 0
-        for s in range(a_ptr[k], a_ptr[k + 1]):
-            r = a_ind[s]
-            a = a_val[s]
-            for t in range(b_ptr[r], b_ptr[r + 1]):
-                j = b_ind[t]
-                if mark[j] != k:
-                    mark[j] = k
-                    acc[j] = a * b_val[t]
-                    touched[cnt] = j
-                    cnt += 1
-                else:
-                    acc[j] += a * b_val[t]
-        # Insertion sort of the row's columns in place (rows are short; no allocation).
-        for x in range(1, cnt):
-            key = touched[x]
-            z = x - 1
-            while z >= 0 and touched[z] > key:
-                touched[z + 1] = touched[z]
-                z -= 1
-            touched[z + 1] = key
-        for c in range(cnt):
-            j = touched[c]
-            ind[nnz] = j
-            val[nnz] = acc[j]
-            nnz += 1
+        if row_on[k]:
+            for s in range(s_ptr[k], s_ptr[k + 1]):
+                r = s_ind[s]
+                if not mid_on[r]:
+                    continue
+                for t in range(b_ptr[r], b_ptr[r + 1]):
+                    j = b_ind[t]
+                    if mark[j] != k:
+                        mark[j] = k
+                        touched[cnt] = j
+                        cnt += 1
+        row = np.sort(touched[:cnt])
+        ind[nnz:nnz + cnt] = row
+        nnz += cnt
         ptr[k + 1] = nnz
-    return ptr, ind[:nnz], val[:nnz]
+    return ptr, ind[:nnz].copy()
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def product_values(s_ptr, s_ind, s_val, b_ptr, b_ind, b_val, sigma, w_ptr, w_ind, n_cols,
+                   nblk, out):  # pragma: no cover - numba
+    """out = values of S D B on the pattern (w_ptr, w_ind); D = diag(sigma).
+
+    A dense accumulator over the columns per block of rows (scatter, then gather
+    the pattern's entries and reset them); ``nblk`` blocks of rows run in parallel.
+    """
+    n = s_ptr.size - 1
+    step = (n + nblk - 1) // nblk
+    for blk in numba.prange(nblk):
+        acc = np.zeros(n_cols)
+        for k in range(blk * step, min(n, (blk + 1) * step)):
+            if w_ptr[k] == w_ptr[k + 1]:
+                continue
+            for s in range(s_ptr[k], s_ptr[k + 1]):
+                r = s_ind[s]
+                f = s_val[s] * sigma[r]
+                if f == 0.0:
+                    continue
+                for t in range(b_ptr[r], b_ptr[r + 1]):
+                    acc[b_ind[t]] += f * b_val[t]
+            for p in range(w_ptr[k], w_ptr[k + 1]):
+                j = w_ind[p]
+                out[p] = acc[j]
+                acc[j] = 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _gram_row(x, a_ptr, a_ind, a_val, sigma, w_ptr, w_ind, w_val, core, colpos,
+              out):  # pragma: no cover - numba
+    row = out[x]
+    for y in range(x + 1):
+        row[y] = 0.0
+    i = core[x]
+    for s in range(a_ptr[i], a_ptr[i + 1]):
+        k = a_ind[s]
+        u = a_val[s] * sigma[k]
+        if u == 0.0:
+            continue
+        for t in range(w_ptr[k], w_ptr[k + 1]):
+            j = w_ind[t]
+            if j > i:
+                break
+            y = colpos[j]
+            if y >= 0:
+                row[y] += u * w_val[t]
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def gram_lower(a_ptr, a_ind, a_val, sigma, w_ptr, w_ind, w_val, core, colpos,
+               out):  # pragma: no cover - numba
+    """out[x, y] = Σ_k A[core[x], k] σ_k W[k, core[y]] for y ≤ x (the rest of out untouched).
+
+    ``colpos`` maps a ray to its position in ``core`` (−1: not in core); ``core`` is
+    increasing and W's rows are sorted, so a row of W is read only up to ray core[x].
+    """
+    nc = core.size
+    for h in numba.prange((nc + 1) // 2):
+        _gram_row(h, a_ptr, a_ind, a_val, sigma, w_ptr, w_ind, w_val, core, colpos, out)
+        if nc - 1 - h != h:
+            _gram_row(nc - 1 - h, a_ptr, a_ind, a_val, sigma, w_ptr, w_ind, w_val, core,
+                      colpos, out)
+
+
+@numba.njit(cache=True, nogil=True, parallel=True, fastmath=_REASSOC)
+def selected_quadratic(w_ptr, w_ind, w_val, pos, cinv, cvec, nblk, q,
+                       wc):  # pragma: no cover - numba
+    """q[k] = w_kᵀ C⁻¹ w_k and wc[k] = w_k · cvec for every row k of W (CSR).
+
+    ``pos`` maps a ray to its row of ``cinv`` (−1: the ray is not in C, skipped) and
+    must increase along each row of W; only the lower triangle of ``cinv`` is read
+    (the entry of a pair is cinv[later, earlier], a gather from one row).
+    """
+    n = w_ptr.size - 1
+    longest = 0
+    for k in range(n):
+        longest = max(longest, w_ptr[k + 1] - w_ptr[k])
+    step = (n + nblk - 1) // nblk
+    for blk in numba.prange(nblk):
+        idx = np.empty(longest, dtype=np.uint32)
+        val = np.empty(longest)
+        for k in range(blk * step, min(n, (blk + 1) * step)):
+            cnt = 0
+            dot = 0.0
+            for t in range(w_ptr[k], w_ptr[k + 1]):
+                v = w_val[t]
+                dot += v * cvec[w_ind[t]]
+                p = pos[w_ind[t]]
+                if p >= 0:
+                    idx[cnt] = np.uint32(p)
+                    val[cnt] = v
+                    cnt += 1
+            wc[k] = dot
+            acc = 0.0
+            for t in range(cnt):
+                pt = idx[t]
+                vt = val[t]
+                row = cinv[pt]
+                inner = 0.0
+                for s in range(t):
+                    inner += row[idx[s]] * val[s]
+                acc += vt * (2.0 * inner + vt * row[pt])
+            q[k] = acc
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def permuted_lower(X, order):  # pragma: no cover - numba
+    """Lower triangle of P X Pᵀ (P: rows in ``order``) from X's lower triangle; zeros above."""
+    r = order.size
+    out = np.zeros((r, r))
+    for a in numba.prange(r):
+        pa = order[a]
+        for b in range(a + 1):
+            pb = order[b]
+            out[a, b] = X[pa, pb] if pa >= pb else X[pb, pa]
+    return out
+
+
+_GRAM_BLOCK = 16
+"""Rows of the dense W handled per sweep over U: U is read once per block, the block's
+rows (16 × n_u values) stay in cache."""
+
+
+@numba.njit(cache=True, nogil=True, fastmath=_REASSOC)
+def _dense_gram_block(blk, indptr, indices, data, W, out):  # pragma: no cover - numba
+    m = indptr.size - 1
+    j0 = blk * _GRAM_BLOCK
+    j1 = min(m, j0 + _GRAM_BLOCK)
+    acc = np.zeros(_GRAM_BLOCK)
+    for i in range(j0, m):
+        top = min(j1, i + 1) - j0
+        for b in range(top):
+            acc[b] = 0.0
+        for s in range(indptr[i], indptr[i + 1]):
+            col = indices[s]
+            v = data[s]
+            for b in range(top):
+                acc[b] += v * W[j0 + b, col]
+        for b in range(top):
+            out[i, j0 + b] = acc[b]
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def dense_gram_lower(indptr, indices, data, W, out):  # pragma: no cover - numba
+    """out[i, j] = Σ_s data[s] W[j, indices[s]] over the nonzeros s of row i, for i ≥ j.
+
+    Blocks of rows of W against every later ray; the strict upper triangle of ``out``
+    is left untouched.
+    """
+    m = indptr.size - 1
+    nb = (m + _GRAM_BLOCK - 1) // _GRAM_BLOCK
+    for h in numba.prange((nb + 1) // 2):
+        _dense_gram_block(h, indptr, indices, data, W, out)
+        if nb - 1 - h != h:
+            _dense_gram_block(nb - 1 - h, indptr, indices, data, W, out)
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def stencil_rows(indptr, indices, data, cell_y, cell_x, table, ny, nx, out_cells,
+                 out):  # pragma: no cover - numba
+    """out[i] = (S xᵢ) at ``out_cells`` for sparse rows xᵢ, S_{k1k2} = κ(|δy|, |δx|).
+
+    ``table[dy, nx − 1 + δx] = κ(dy, |δx|)``, so each nonzero of xᵢ adds a contiguous
+    slice of the table to every grid row (vector FMAs, no transform); cell_y / cell_x
+    are the grid positions of the columns of x, out_cells the flat cells of the output.
+    """
+    m = indptr.size - 1
+    for i in numba.prange(m):
+        img = np.zeros(ny * nx)
+        for s in range(indptr[i], indptr[i + 1]):
+            v = data[s]
+            y0 = cell_y[indices[s]]
+            base = nx - 1 - cell_x[indices[s]]
+            for y in range(ny):
+                # Slices (not offset indices) let the compiler vectorise the row update.
+                src = table[abs(y - y0), base:base + nx]
+                dst = img[y * nx:(y + 1) * nx]
+                for x in range(nx):
+                    dst[x] += v * src[x]
+        for c in range(out_cells.size):
+            out[i, c] = img[out_cells[c]]
+
+
+@numba.njit(cache=True, nogil=True)
+def symmetric_from_lower(K, shift, out):  # pragma: no cover - numba
+    """out = K + Kᵀ − diag(K) + shift·I from K's lower triangle (any layout of out)."""
+    m = K.shape[0]
+    for i in range(m):
+        for j in range(i):
+            v = K[i, j]
+            out[i, j] = v
+            out[j, i] = v
+        out[i, i] = K[i, i] + shift
+
+
+@numba.njit(cache=True, nogil=True)
+def lower_copy(c, r):  # pragma: no cover - numba
+    """The lower triangle of c[:r, :r] in a new C-order array, zeros above."""
+    out = np.zeros((r, r))
+    for i in range(r):
+        for j in range(i + 1):
+            out[i, j] = c[i, j]
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def lower_sumsq(X):  # pragma: no cover - numba
+    """Σ_{i ≥ j} X[i, j]² (the strict upper triangle is not read)."""
+    acc = 0.0
+    for i in range(X.shape[0]):
+        for j in range(i + 1):
+            acc += X[i, j] * X[i, j]
+    return acc
+
+
+def n_blocks() -> int:
+    """Row blocks for the parallel loops: a few per thread, for balance."""
+    return 8 * numba.get_num_threads()
 
 
 def as_csr_parts(mat) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The (indptr, indices, data) arrays of a CSR matrix in the dtypes the kernels expect."""
+    """The (indptr, indices, data) arrays of a CSR matrix in the dtypes the kernels expect.
+
+    Column indices are unsigned: numba then indexes with them directly (a signed index
+    costs a negative-index test per access, which also blocks vectorisation).
+    """
     return (np.ascontiguousarray(mat.indptr, dtype=np.int64),
-            np.ascontiguousarray(mat.indices, dtype=np.int64),
+            np.ascontiguousarray(mat.indices, dtype=np.uint32),
             np.ascontiguousarray(mat.data, dtype=np.float64))

@@ -14,9 +14,11 @@ How it is computed (details in :mod:`seethrough.solvers._bcs_engine`):
   C = σ₀²I + ARAᵀ (m × m) is used when m ≤ p, the cell-space form (p × p,
   through a factor of S) otherwise; both hold for σ₀ = 0.
 * S is applied by :mod:`seethrough.correlation` without the dense n × n
-  matrix when n is large: FFT circulant embedding (exact), or truncation at
-  a radius with Gershgorin bound ``correlation_tol`` on ‖S − Ŝ‖₂ (ζ small
-  against the resolution), or the dense matrix for at most 1024 cells.
+  matrix when n is large: FFT circulant embedding (exact; for rays of a few
+  grid lengths the same S is applied directly from its kernel table), or
+  truncation at a radius with Gershgorin bound ``correlation_tol`` on
+  ‖S − Ŝ‖₂ (ζ small against the resolution), or the dense matrix for at most
+  1024 cells.
 """
 
 from __future__ import annotations
