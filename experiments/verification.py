@@ -131,6 +131,7 @@ def verification_trial(seed: int, *, problem: str, variants: str = "all"
     from formulations import reference
     from seethrough import solvers
     from seethrough.solvers import bcs as bcs_module
+    from seethrough.solvers.bcs import InconsistentDataWarning
 
     ref = reference.load(problem)
     settings = reference.REFERENCE_SETTINGS["CLARABEL"]
@@ -163,20 +164,27 @@ def verification_trial(seed: int, *, problem: str, variants: str = "all"
                 rows.append({**row, "fast_status": "not available", "n_iter": 0})
                 continue
 
-            def fast_map(kw: dict[str, Any] = kw) -> Any:
-                mean, _ = bcs_module.posterior(ref.A, ref.b, ref.grid, zeta=kw["zeta"],
-                                               sigma0=kw["sigma0"], sigma=kw["sigma"],
-                                               zero=kw.get("zero"))
+            inconsistent: list[bool] = []
+
+            def fast_map(kw: dict[str, Any] = kw, inconsistent: list[bool] = inconsistent
+                         ) -> Any:
+                with warnings.catch_warnings(record=True) as caught:
+                    warnings.simplefilter("always", InconsistentDataWarning)
+                    mean, _ = bcs_module.posterior(ref.A, ref.b, ref.grid, zeta=kw["zeta"],
+                                                   sigma0=kw["sigma0"], sigma=kw["sigma"],
+                                                   zero=kw.get("zero"))
+                inconsistent.append(any(issubclass(w.category, InconsistentDataWarning)
+                                        for w in caught))
                 return mean
 
             fast_x, t_fast, fast_err = _timed(fast_map)
             cvx, t_cvx, _ = _timed(lambda kw=kw: formulations.bcs_map(
                 ref.A, ref.b, ref.grid, solver="CLARABEL", solver_options=settings, **kw))
-            # The fast noiseless MAP has no infeasibility test: data that no α matches are
-            # interpolated in the least-squares sense (pivot floor); it is flagged by the
-            # feasibility residual below.
-            row.update(fast_status="optimal" if fast_x is not None else "infeasible",
-                       n_iter=1)
+            # The fast noiseless MAP reports data that no α matches with an
+            # InconsistentDataWarning (its mean then interpolates the rays kept by the
+            # pivot floor): that is its "infeasible".
+            bad = fast_x is None or any(inconsistent)
+            row.update(fast_status="infeasible" if bad else "optimal", n_iter=1)
             constraint = "equality" if kw["sigma0"] == 0 else "penalty"
             eps = None
         row.update(fast_seconds=t_fast, cvxpy_seconds=t_cvx,

@@ -19,7 +19,7 @@ from scipy.spatial.distance import cdist
 from seethrough import BCSSolution, ConvergenceWarning
 from seethrough.grid import Grid
 from seethrough.solvers import bcs as bcs_module
-from seethrough.solvers.bcs import bcs, posterior
+from seethrough.solvers.bcs import InconsistentDataWarning, bcs, posterior
 
 RTOL = 1e-6  # the required agreement; the textbook's dense inverses are accurate to ~1e-9 here
 
@@ -442,3 +442,21 @@ def test_fft_path_with_fixed_cells(density):
         np.testing.assert_allclose(var.ravel()[unknown], np.diag(Sigma_ref), rtol=0,
                                    atol=1e-8 * np.diag(Sigma_ref).max())
         assert np.all(mean[zero] == 0) and np.all(var[zero] == 0)
+
+
+def test_noiseless_posterior_warns_on_data_no_map_explains() -> None:
+    # Two rays through the same cells with different values: no α satisfies Φα = y, and
+    # formulations.bcs_map calls the noiseless problem infeasible.  Consistent data
+    # (the same ray repeated with the same value) must not warn.
+    formulations = pytest.importorskip("formulations")
+    A = np.array([[1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 1.0]])
+    args = {"zeta": 0.2, "sigma0": 0.0, "sigma": 1.0}
+    with pytest.raises(formulations.InfeasibleProblemError):
+        formulations.bcs_map(A, [1.0, 1.5, 1.0], (1, 3), **args)
+    with pytest.warns(InconsistentDataWarning, match="sigma0 = 0"):
+        posterior(A, [1.0, 1.5, 1.0], (1, 3), **args)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", InconsistentDataWarning)
+        mean, _ = posterior(A, [1.0, 1.0, 1.0], (1, 3), **args)
+    ref = formulations.bcs_map(A, [1.0, 1.0, 1.0], (1, 3), **args)
+    np.testing.assert_allclose(mean, ref.x, atol=1e-6)

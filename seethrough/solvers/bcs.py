@@ -48,8 +48,10 @@ from seethrough.solvers._bcs_engine import PIVOT_FLOOR, Posterior, PosteriorEngi
 
 __all__ = [
     "CORRELATION_TOL",
+    "INCONSISTENT_RTOL",
     "FORMS",
     "GAMMA_FLOOR",
+    "InconsistentDataWarning",
     "PIVOT_FLOOR",
     "PRUNE",
     "UPDATES",
@@ -66,6 +68,15 @@ PRUNE = 1e-7
 σ_k = 0 is a fixed point of both updates (R's row k vanishes, so α̂_k = Σ_kk = 0).
 A cell below the threshold adds less than PRUNE² ≈ 1e-14 (relative) to C = σ₀²I + ARAᵀ,
 i.e. below the pivot floor, so pruning it changes nothing that double precision resolves."""
+
+INCONSISTENT_RTOL = 1e-6
+"""``posterior`` with σ₀ = 0 warns when ‖y − Φα̂‖ exceeds this fraction of ‖y‖ (rounding
+leaves ~1e-12 on consistent data whose dependent rays the pivot floor drops)."""
+
+
+class InconsistentDataWarning(RuntimeWarning):
+    """σ₀ = 0 was asked for, but no α satisfies Φα = y (noisy or contradictory rays)."""
+
 
 GAMMA_FLOOR = 1e-10
 """update="fast": a cell with γ_k ≤ GAMMA_FLOOR (the data say nothing about it) keeps its σ_k."""
@@ -165,6 +176,14 @@ def posterior(
     (mean, variance) : two arrays (ny, nx)
         α̂ and diag Σ, both 0 on fixed cells.
 
+    Warns
+    -----
+    InconsistentDataWarning
+        With σ₀ = 0 when no α satisfies Φα = y (‖y − Φα̂‖ > ``INCONSISTENT_RTOL``
+        ‖y‖): the noiseless posterior does not exist (``formulations.bcs_map``
+        reports such data as infeasible); the mean returned interpolates the
+        rays kept by the pivot floor.
+
     Examples
     --------
     >>> import numpy as np
@@ -182,6 +201,15 @@ def posterior(
         msg = ("posterior: the mean or variance is not finite (overflow: sigma or y too large "
                "for double precision)")
         raise FloatingPointError(msg)
+    y_norm = float(np.linalg.norm(engine.y))
+    if s0 == 0 and math.sqrt(max(post.resid2, 0.0)) > INCONSISTENT_RTOL * max(y_norm, 1e-300):
+        # The noiseless posterior exists only for data some α explains exactly; here
+        # the rays kept by the pivot floor are interpolated and the others are not.
+        warnings.warn(
+            f"posterior: sigma0 = 0 but no map explains the data exactly (residual "
+            f"{math.sqrt(post.resid2):.3g} of ‖y‖ = {y_norm:.3g} on {post.rank} of {engine.m} "
+            "rays kept); the mean interpolates the kept rays only. Use sigma0 > 0 for noisy "
+            "data", InconsistentDataWarning, stacklevel=2)
     return _embed(post.mean, g, unknown), _embed(post.var, g, unknown)
 
 
