@@ -10,7 +10,7 @@ from seethrough import Grid
 from seethrough.operators import difference_matrix
 from seethrough.rays import ray_matrix
 from seethrough.sampling import sample
-from seethrough.solvers._tv_blas import _handles, single_thread_blas, threaded_blas
+from seethrough.solvers._blas import _handles, single_thread_blas, threaded_blas
 from seethrough.solvers._tv_kernels import fused_v_step, fused_w_step, ray_gram
 
 SHAPES = [(1, 1), (1, 5), (2, 2), (3, 1), (2, 3), (7, 9), (16, 12)]

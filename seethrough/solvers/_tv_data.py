@@ -20,7 +20,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from seethrough.solvers._tv_blas import threaded_blas
+from seethrough.solvers._blas import threaded_blas
 from seethrough.solvers._tv_kernels import ray_gram
 
 # Above this many rows the m x m Gram matrix is not factorised (its Cholesky

@@ -45,6 +45,7 @@ from seethrough.defaults import EM_TOL, SIGMA0_INIT, SIGMA_CELL_INIT, TAU_MAX
 from seethrough.grid import as_grid
 from seethrough.solution import ERROR, MAX_ITER, OPTIMAL, BCSSolution, warn_not_converged
 from seethrough.solvers._bcs_engine import PIVOT_FLOOR, Posterior, PosteriorEngine
+from seethrough.solvers._blas import single_threaded
 
 __all__ = [
     "CORRELATION_TOL",
@@ -129,6 +130,7 @@ def _embed(values: np.ndarray, grid: Any, unknown: np.ndarray) -> np.ndarray:
     return out.reshape(grid.shape)
 
 
+@single_threaded
 def posterior(
     A: Any,
     y: Any,
@@ -209,7 +211,7 @@ def posterior(
             f"posterior: sigma0 = 0 but no map explains the data exactly (residual "
             f"{math.sqrt(post.resid2):.3g} of ‖y‖ = {y_norm:.3g} on {post.rank} of {engine.m} "
             "rays kept); the mean interpolates the kept rays only. Use sigma0 > 0 for noisy "
-            "data", InconsistentDataWarning, stacklevel=2)
+            "data", InconsistentDataWarning, stacklevel=3)
     return _embed(post.mean, g, unknown), _embed(post.var, g, unknown)
 
 
@@ -223,6 +225,7 @@ def _map_objective(post: Posterior, sigma0: float) -> float:
     return data + 0.5 * post.quad
 
 
+@single_threaded
 def bcs(
     A: Any,
     y: Any,
@@ -415,7 +418,7 @@ def bcs(
     if post is None:  # the very first posterior was not finite
         nan = np.full(g.shape, np.nan)
         warnings.warn(f"{name}: the first posterior is not finite (status='error')",
-                      RuntimeWarning, stacklevel=2)
+                      RuntimeWarning, stacklevel=3)
         return BCSSolution(x=nan, objective=math.nan, status=ERROR, n_iter=0,
                            solve_time=time.perf_counter() - t0, solver=name, history=history,
                            info=info, variance=nan.copy(), sigma0=s0,
@@ -425,7 +428,7 @@ def bcs(
     elif status == ERROR:
         warnings.warn(f"{name}: non-finite hyper-parameters after iteration {len(rows)}; "
                       "returning the last finite posterior (status='error')",
-                      RuntimeWarning, stacklevel=2)
+                      RuntimeWarning, stacklevel=3)
     return BCSSolution(
         x=_embed(post.mean, g, unknown),
         objective=_map_objective(post, used_s0),

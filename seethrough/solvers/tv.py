@@ -35,7 +35,7 @@ from seethrough._validation import (
 from seethrough.grid import as_grid
 from seethrough.operators import BOUNDARIES
 from seethrough.solution import INFEASIBLE, MAX_ITER, OPTIMAL, Solution, warn_not_converged
-from seethrough.solvers._tv_blas import single_thread_blas
+from seethrough.solvers._blas import single_thread_blas
 from seethrough.solvers._tv_certificate import Repairer, certify, dual_value
 from seethrough.solvers._tv_data import (
     DIRECT_MAX_ROWS,
@@ -198,7 +198,7 @@ def tv(
     quarter of ``max_iter``): when its certified optimum is non-negative it
     is optimal for the constrained problem as well; otherwise ADMM
     continues from it with the split ``p = f ≥ 0``.  Dense linear algebra
-    runs on one BLAS thread (see ``_tv_blas``).
+    runs on one BLAS thread (see ``_blas``).
 
     **Support identification and polishing.**  Every 10 iterations, for the
     anisotropic norm, the differences that ADMM's shrinkage sets to zero

@@ -1,10 +1,12 @@
-"""Run a solve with single-threaded OpenBLAS (private helper of the fast TV solver).
+"""Run a solve with single-threaded OpenBLAS (private helper of the fast TV and BCS solvers).
 
-The dense systems of the solver are small (a few hundred to a few thousand
+The dense systems of the solvers are small (a few hundred to a few thousand
 unknowns) and are solved hundreds of times; OpenBLAS' thread pool then costs
 more than it gains, and far more on a loaded machine (measured: a 600 x 600
 Cholesky factorisation took 0.2-0.5 s with the default threads against
-7-14 ms on one thread, on 2 shared cores).  The context manager sets every
+7-14 ms on one thread, on 2 shared cores; the 150 EM iterations of BCS at 64²
+took 33-48 s with the default threads against 5.7-6.8 s on one, with another
+job on the machine, because BLAS threads then compete with numba's).  The context manager sets every
 loaded OpenBLAS (numpy's and scipy's) to one thread and restores the previous
 count afterwards.  Where the library or its symbol is not found (another BLAS,
 another OS) it does nothing.
@@ -14,8 +16,12 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
 import re
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from typing import Any, TypeVar
+
+T = TypeVar("T")
 
 _PAIRS = (
     ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
@@ -90,3 +96,14 @@ def threaded_blas() -> Iterator[None]:
     finally:
         for put, _ in saved:
             put(1)
+
+
+def single_threaded(fn: Callable[..., T]) -> Callable[..., T]:
+    """Decorator: run ``fn`` inside :func:`single_thread_blas` (signature and docstring kept)."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> T:
+        with single_thread_blas():
+            return fn(*args, **kwargs)
+
+    return wrapper
