@@ -106,10 +106,15 @@ class BCSSolution(Solution):
     sigma: np.ndarray
 
 
-def warn_not_converged(solver: str, n_iter: int, detail: str = "") -> None:
-    """Issue the standard :class:`ConvergenceWarning` for ``status="max_iter"``."""
+def warn_not_converged(solver: str, n_iter: int, detail: str = "", *,
+                       stacklevel: int = 3) -> None:
+    """Issue the standard :class:`ConvergenceWarning` for ``status="max_iter"``.
+
+    ``stacklevel`` counts from this function: 3 names the caller of the solver
+    function that calls it; add one per wrapper in between.
+    """
     msg = f"{solver} stopped at max_iter={n_iter} before converging"
     if detail:
         msg += f" ({detail})"
     msg += "; the returned x is the last iterate (status='max_iter')."
-    warnings.warn(msg, ConvergenceWarning, stacklevel=3)
+    warnings.warn(msg, ConvergenceWarning, stacklevel=stacklevel)

@@ -424,7 +424,8 @@ def bcs(
                            info=info, variance=nan.copy(), sigma0=s0,
                            sigma=_embed(sigma, g, unknown))
     if status == MAX_ITER:
-        warn_not_converged(name, max_iter, f"max |log σ ratio| = {change:.3g} ≥ tol = {tol:g}")
+        warn_not_converged(name, max_iter, f"max |log σ ratio| = {change:.3g} ≥ tol = {tol:g}",
+                           stacklevel=4)  # through the single_threaded wrapper
     elif status == ERROR:
         warnings.warn(f"{name}: non-finite hyper-parameters after iteration {len(rows)}; "
                       "returning the last finite posterior (status='error')",

@@ -284,7 +284,8 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
     status = OPTIMAL if result["converged"] else MAX_ITER
     if not result["converged"]:
         warn_not_converged(SOLVER_NAME, result["n_iter"],
-                           f"certified relative gap {result['gap']:.3g} > tol={tol:g}")
+                           f"certified relative gap {result['gap']:.3g} > tol={tol:g}",
+                           stacklevel=4)  # tv -> _tv -> here
     return Solution(x=result["x"], objective=result["objective"], status=status,
                     n_iter=result["n_iter"], solve_time=time.perf_counter() - t_start,
                     solver=SOLVER_NAME, history=result["history"], info=result["info"])
