@@ -192,15 +192,17 @@ def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
             cache.clear()
         cache[key] = rep
     lb, yy, zz = -math.inf, None, None
-    # Two starting fields on the free edges: ADMM's multiplier, and zero (whose
-    # minimum-norm correction is the smoothest flow); the better bound is kept.
-    # The FISTA field is the costly start (half the run at 128²): computed only when the
-    # two cheap ones fail to certify.
+    # Starting fields on the free edges, tried until one certifies (the best bound is
+    # kept): ADMM's multiplier; FISTA on the face's dual from it (the one that
+    # certifies in the measured runs: gaps 0.41 / 2e-6 at 64² coordinated, 0.035 /
+    # 1e-5 at 128² random); zero, whose minimum-norm correction is the smoothest flow
+    # (gaps 0.91-0.99 there, so it comes last).
     def starts():
-        yield np.clip(z, -1.0, 1.0).ravel()
+        z_in = np.clip(z, -1.0, 1.0)
+        yield z_in.ravel()
+        if _FISTA:
+            yield dual_field(s, x, n_iter=_FISTA, z0=z_in)[0].ravel()
         yield np.zeros(flat.size)
-        if _FISTA:  # the costly start: only when the two cheap ones do not certify
-            yield dual_field(s, x, n_iter=_FISTA, z0=np.clip(z, -1.0, 1.0))[0].ravel()
 
     for start in starts():
         zc = start.copy()
