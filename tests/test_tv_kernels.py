@@ -81,8 +81,12 @@ def test_fused_sweeps_match_dense_admm_updates(shape, periodic, iso) -> None:
                                rtol=1e-12)
 
 
+@pytest.mark.parametrize("parallel", [False, True])
 @pytest.mark.parametrize("strategy", ["random", "coordinated"])
-def test_ray_gram_is_the_lower_triangle_of_a_at(strategy) -> None:
+def test_ray_gram_is_the_lower_triangle_of_a_at(strategy, parallel, monkeypatch) -> None:
+    import seethrough.solvers._tv_kernels as kernels
+
+    monkeypatch.setattr(kernels, "PARALLEL_GRAM_ROWS", 0 if parallel else 10**9)
     grid = Grid((24, 24))
     tx, rx = sample(grid, strategy, rate=15.0, seed=3)
     A = ray_matrix(grid, tx, rx)

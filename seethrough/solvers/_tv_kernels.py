@@ -250,8 +250,7 @@ def fused_v_step(f, v_old, v_new, uv, dw, w, uw, extra_dual, extra_rhs, rhs, rho
     return s_fv, s_d
 
 
-@numba.njit(cache=True, nogil=True, parallel=True)
-def _gram_lower(ptr, ind, val, t_ptr, t_ind, t_val, out):  # pragma: no cover - compiled
+def _gram_lower_body(ptr, ind, val, t_ptr, t_ind, t_val, out):  # pragma: no cover - compiled
     m = ptr.size - 1
     for i in numba.prange(m):
         for s in range(ptr[i], ptr[i + 1]):
@@ -262,6 +261,14 @@ def _gram_lower(ptr, ind, val, t_ptr, t_ind, t_val, out):  # pragma: no cover - 
                 if j > i:
                     break  # rows of a column are sorted: the rest is the upper triangle
                 out[i, j] += a * t_val[t]
+
+
+# Two builds of one loop: waking numba's thread pool costs ~10 ms per call, more than
+# the whole product at 64² (measured: 10.6 ms parallel against 1-2 ms serial for 614
+# rays); from PARALLEL_GRAM_ROWS rays the threads pay.
+_gram_lower_serial = numba.njit(cache=True, nogil=True)(_gram_lower_body)
+_gram_lower_parallel = numba.njit(cache=True, nogil=True, parallel=True)(_gram_lower_body)
+PARALLEL_GRAM_ROWS = 2000
 
 
 def ray_gram(A) -> np.ndarray:
@@ -281,5 +288,5 @@ def ray_gram(A) -> np.ndarray:
     parts = [np.ascontiguousarray(x, dtype=dt) for x, dt in (
         (A.indptr, np.int64), (A.indices, np.int64), (A.data, np.float64),
         (At.indptr, np.int64), (At.indices, np.int64), (At.data, np.float64))]
-    _gram_lower(*parts, out)
+    (_gram_lower_parallel if m >= PARALLEL_GRAM_ROWS else _gram_lower_serial)(*parts, out)
     return out
