@@ -34,6 +34,7 @@ from seethrough.solution import (
     USABLE_STATUSES,
     BCSSolution,
     ConvergenceWarning,
+    InconsistentDataWarning,
     Solution,
 )
 
@@ -78,5 +79,6 @@ __all__ = [
     "STATUSES",
     "USABLE_STATUSES",
     "ConvergenceWarning",
+    "InconsistentDataWarning",
     *_LAZY,
 ]

@@ -42,6 +42,10 @@ class ConvergenceWarning(UserWarning):
     """A solver stopped before its stopping rule held."""
 
 
+class InconsistentDataWarning(RuntimeWarning):
+    """σ₀ = 0 (noiseless) was asked for, but no α satisfies Φα = y (noisy or contradictory rays)."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class Solution:
     """Result of a solve.

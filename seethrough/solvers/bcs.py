@@ -43,7 +43,14 @@ from seethrough._validation import (
 from seethrough.correlation import METHODS, correlation
 from seethrough.defaults import EM_TOL, SIGMA0_INIT, SIGMA_CELL_INIT, TAU_MAX
 from seethrough.grid import as_grid
-from seethrough.solution import ERROR, MAX_ITER, OPTIMAL, BCSSolution, warn_not_converged
+from seethrough.solution import (
+    ERROR,
+    MAX_ITER,
+    OPTIMAL,
+    BCSSolution,
+    InconsistentDataWarning,
+    warn_not_converged,
+)
 from seethrough.solvers._bcs_engine import PIVOT_FLOOR, Posterior, PosteriorEngine
 from seethrough.solvers._blas import single_threaded
 
@@ -73,10 +80,6 @@ i.e. below the pivot floor, so pruning it changes nothing that double precision 
 INCONSISTENT_RTOL = 1e-6
 """``posterior`` with σ₀ = 0 warns when ‖y − Φα̂‖ exceeds this fraction of ‖y‖ (rounding
 leaves ~1e-12 on consistent data whose dependent rays the pivot floor drops)."""
-
-
-class InconsistentDataWarning(RuntimeWarning):
-    """σ₀ = 0 was asked for, but no α satisfies Φα = y (noisy or contradictory rays)."""
 
 
 GAMMA_FLOOR = 1e-10
