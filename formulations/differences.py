@@ -41,6 +41,8 @@ import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
 
+from seethrough.operators import difference_matrix
+
 NORMS = ("anisotropic", "isotropic")
 BOUNDARIES = ("periodic", "neumann")
 
@@ -112,20 +114,6 @@ def tv_value(X: Any, *, norm: str = "anisotropic", boundary: str = "periodic") -
     return float(tv_expression(X, norm=norm, boundary=boundary))
 
 
-def _difference_matrix_1d(size: int, boundary: str) -> sp.csr_array:
-    """(size, size) forward differences along one axis, last row per ``boundary``."""
-    i = np.arange(size - 1)
-    rows = np.concatenate([i, i])
-    cols = np.concatenate([i + 1, i])
-    vals = np.concatenate([np.ones(size - 1), -np.ones(size - 1)])
-    if boundary == "periodic" and size > 1:
-        # Last row: F_last - F_first (Eq. 16 as printed).
-        rows = np.concatenate([rows, [size - 1, size - 1]])
-        cols = np.concatenate([cols, [size - 1, 0]])
-        vals = np.concatenate([vals, [1.0, -1.0]])
-    return sp.csr_array((vals, (rows, cols)), shape=(size, size))
-
-
 def difference_matrices(
     shape: tuple[int, int], *, boundary: str
 ) -> tuple[sp.csr_array, sp.csr_array]:
@@ -137,6 +125,6 @@ def difference_matrices(
     certificates.
     """
     ny, nx = shape
-    dx = sp.kron(sp.eye_array(ny), _difference_matrix_1d(nx, boundary), format="csr")
-    dy = sp.kron(_difference_matrix_1d(ny, boundary), sp.eye_array(nx), format="csr")
+    dx = sp.kron(sp.eye_array(ny), difference_matrix(nx, boundary), format="csr")
+    dy = sp.kron(difference_matrix(ny, boundary), sp.eye_array(nx), format="csr")
     return sp.csr_array(dx), sp.csr_array(dy)

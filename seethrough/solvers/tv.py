@@ -65,6 +65,7 @@ _BALANCE_EVERY = 10  # iterations between penalty adaptations (residual balancin
 _SIGMA_RATIO = 1.0  # sigma / rho of the data split (measured: 0.3-10 change little)
 _SETTLED_GAP = 0.05  # nonneg: the relaxation is near its optimum ...
 _BINDING = 1e-2  # ... and f >= 0 binds: stop it and go on with the bound
+_SUPPORT_MAX_ENTRIES = 5e7  # dense A_F of the support point: at most 400 MB
 
 
 def _validate(A, b, grid, norm, constraint, eps, mu, boundary, zero, nonneg, x0, tol, max_iter,
@@ -350,6 +351,8 @@ class _ADMM:
             self._x_ls: np.ndarray | None = None
         self._x_ls = None
         self._pn_b = None
+        self._n_candidates = 0  # stalled nonneg candidates seen, for the support back-off
+        self._next_support = 0
         self.AT_eff = sp.csr_array(self.A_eff.T)
         self.lap = LaplacianSolver(self.shape, self.periodic)
         self._repairer: Repairer | None = None
@@ -409,8 +412,8 @@ class _ADMM:
                 if self.data_residual(x_u) > tol_r:
                     # Geometric back-off (every 1.25× more calls), so that the dense
                     # solves cost a bounded fraction of the run.
-                    self._n_candidates = getattr(self, "_n_candidates", 0) + 1
-                    if self._n_candidates >= getattr(self, "_next_support", 0):
+                    self._n_candidates += 1
+                    if self._n_candidates >= self._next_support:
                         self._next_support = max(self._n_candidates + 1,
                                                  int(1.25 * self._n_candidates))
                         x_u = self._support_point(v_u, x_u, tol_r)
@@ -445,7 +448,7 @@ class _ADMM:
         A = self.A_u
         support = np.flatnonzero(x_u > 0)
         for _ in range(5):
-            if support.size == 0:
+            if support.size == 0 or A.shape[0] * support.size > _SUPPORT_MAX_ENTRIES:
                 break
             A_F = A[:, support].toarray()
             if support.size <= A.shape[0]:
