@@ -420,6 +420,38 @@ def test_sparse_pattern_reused_after_pinning(sigma0):
     np.testing.assert_allclose(again.var, fresh.var, rtol=1e-12, atol=1e-14)
 
 
+def test_dropped_rays_remembered_only_while_still_redundant():
+    # The engine retries the rays its last factorisation dropped, leaving them out: when a
+    # ray stops being redundant (its cell's σ_k recovers) it must be taken back, and each
+    # posterior of the sequence must equal the textbook noiseless limit (pseudo-inverse).
+    from seethrough.correlation import correlation
+    from seethrough.solvers._bcs_engine import PosteriorEngine
+
+    g, A, y, rng = _large_sparse_instance(23)
+    hidden = rng.choice(g.n, size=2, replace=False)
+    A[:, hidden] = 0.0
+    A = np.vstack([A, A[4], A[9]])
+    A[-2, hidden[0]] = 1.0  # ray 4 plus one cell no other ray sees
+    A[-1, hidden[1]] = 2.0  # ray 9 plus another
+    y = np.concatenate([y, [y[4], y[9]]])  # consistent: both hidden cells are 0
+    S = dense_S(g, 0.3, np.arange(g.n))
+    engine = PosteriorEngine(sp.csr_array(A), y, correlation(g, 0.3, method="sparse",
+                                                             tol=1e-12))
+    base = np.exp(0.3 * rng.standard_normal(g.n))
+    dead = int(np.count_nonzero(~A.any(axis=1)))
+    for tiny in ([True, True], [True, False], [False, False], [True, True]):
+        sigma = base.copy()
+        sigma[hidden[np.array(tiny)]] = 1e-9  # the extra ray ≈ ray 4 or 9: below the floor
+        got = engine.posterior(sigma, 0.0)
+        mean_ref, Sigma_ref = textbook_posterior(A, y, S, sigma, 0.0)
+        np.testing.assert_allclose(got.mean, mean_ref, rtol=0,
+                                   atol=1e-8 * np.abs(mean_ref).max())
+        # A wrongly dropped ray would leave its hidden cell at its prior variance σ_k².
+        np.testing.assert_allclose(got.var, np.diag(Sigma_ref), rtol=0,
+                                   atol=1e-8 * np.diag(Sigma_ref).max())
+        assert got.rank == A.shape[0] - sum(tiny) - dead
+
+
 @pytest.mark.parametrize("density", [0.02, 0.5])
 def test_fft_path_with_fixed_cells(density):
     # S exact (FFT representation) on a subset of the cells; short rays take the

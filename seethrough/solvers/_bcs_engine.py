@@ -15,8 +15,10 @@ measurement space (m ≤ p, p = number of cells with σ_k > 0)
     refactored with complete pivoting (LAPACK dpstrf), which stops at the
     first pivot ≤ τ: the rays reached form a set s with C_ss well
     conditioned, the others ("dropped") are numerically combinations of
-    them.  A pivot never exceeds its C_ii, so when some C_ii ≤ τ the
-    unpivoted attempt is skipped (it would fail).  α̂ and Σ are then the
+    them.  Rays with C_ii ≤ τ are dropped before any factorisation (a pivot
+    never exceeds its C_ii), and the rays dropped in the previous call are
+    left out of the unpivoted attempt and accepted as dropped if their
+    conditional variances are still ≤ τ (see ``_factor``).  α̂ and Σ are then the
     posterior given the rays s (for consistent data the same as with the
     pseudo-inverse, α̂ = RAᵀ(ARAᵀ)⁺y).  K is symmetric and only its lower
     triangle is formed.  With S applied by FFT (or dense) W = S Uᵀ is dense
@@ -190,6 +192,8 @@ class PosteriorEngine:
         self._cell_cache: dict[str, Any] = {}
         self._repeat, self._origin, self._ratio = _repeated_rays(self.A)
         self._A2 = self.A.multiply(self.A).tocsr()
+        # Rays the last factorisation dropped (see _factor).
+        self._last_dropped = np.zeros(0, dtype=np.int64)
 
     # ------------------------------------------------------------------ dispatch
     def posterior(self, sigma: np.ndarray, sigma0: float) -> Posterior:
@@ -219,38 +223,70 @@ class PosteriorEngine:
                          "measurement")
 
     # ------------------------------------------------------------------ factor C
-    @staticmethod
-    def _factor(K: np.ndarray, sigma0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _factor(self, K: np.ndarray, sigma0: float,
+                core: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cholesky C_ss = UᵀU of C = σ₀²I + K with the pivot floor: (U, kept rays s, dropped d).
 
-        ``K`` holds K in its lower triangle and zeros above (C order), and is not
-        modified.  U is returned in Fortran order with zeros below the diagonal.
+        ``K`` holds K in its lower triangle and zeros above (C order) over the rays
+        ``core`` and is not modified; s and d index ``core``.  U is returned in Fortran
+        order with zeros below the diagonal.
+
+        The kept set s is numerically maximal: C_ss has every Cholesky pivot above the
+        floor τ and each dropped ray has a conditional variance given s,
+        C_jj − C_js C_ss⁻¹ C_sj, at or below τ.  Three ways to it, cheapest first:
+
+        * a pivot never exceeds its C_ii (it is C_ii minus squares, and rounding keeps
+          that order), so rays with C_ii ≤ τ are dropped before any factorisation;
+        * the rays dropped in the previous call (the rays at the floor change slowly
+          from one EM iteration to the next) are left out and the others factored
+          without pivoting; the result is accepted when all pivots exceed τ and the
+          conditional variances of the left-out rays are ≤ τ;
+        * otherwise complete pivoting (LAPACK dpstrf), which stops at the first pivot
+          ≤ τ: the rays reached are kept.
         """
         m = K.shape[0]
         diag = K.diagonal() + sigma0**2
         tau = PIVOT_FLOOR * float(np.max(diag))
         if tau <= 0:  # C == 0: no ray sees any active cell
             return np.zeros((0, 0), order="F"), np.zeros(0, dtype=np.int64), np.arange(m)
-        # A Cholesky pivot never exceeds its C_ii (it is C_ii minus squares, and rounding
-        # keeps that order): a diagonal at or below the floor fails the unpivoted factor
-        # for sure, so it is not attempted.
-        if float(np.min(np.sqrt(diag))) ** 2 > tau:
+        above = diag > tau
+        out = ~above
+        out[np.isin(core, self._last_dropped)] = True
+        try_set = np.flatnonzero(~out)
+        left = np.flatnonzero(out & above)
+        if out.any():
+            C = kern.lower_submatrix(K, try_set, diag[try_set])
+        else:
             C = K.copy()
             C.flat[::m + 1] = diag
-            # C's transpose is Fortran-ordered with C in its upper triangle: factored in
-            # place, its strict lower triangle (C's zeros) stays 0.
-            U, info = lapack.dpotrf(C.T, lower=0, clean=0, overwrite_a=1)
-            if info == 0 and float(np.min(np.diag(U))) ** 2 > tau:
-                return U, np.arange(m), np.zeros(0, dtype=np.int64)
-        C = np.empty((m, m), order="F")
-        kern.symmetric_from_lower(K, sigma0**2, C)
+        # C's transpose is Fortran-ordered with C in its upper triangle: factored in
+        # place, its strict lower triangle (C's zeros) stays 0.
+        U, info = lapack.dpotrf(C.T, lower=0, clean=0, overwrite_a=1)
+        if info == 0 and float(np.min(np.diag(U), initial=np.inf)) ** 2 > tau:
+            ok = True
+            if left.size:
+                G = sla.solve_triangular(U, K[np.maximum.outer(left, try_set),
+                                              np.minimum.outer(left, try_set)].T,
+                                         lower=False, trans="T", check_finite=False)
+                ok = bool(np.all(diag[left] - np.einsum("ij,ij->j", G, G) <= tau))
+            if ok:
+                dropped = np.flatnonzero(out)
+                self._last_dropped = core[dropped]
+                return U, try_set, dropped
+        cand = np.flatnonzero(above)
+        Kc = K if cand.size == m else K[np.ix_(cand, cand)]
+        k = cand.size
+        C = np.empty((k, k), order="F")
+        kern.symmetric_from_lower(Kc, sigma0**2, C)
         c, piv, rank, info = lapack.dpstrf(C, tol=tau, lower=1, overwrite_a=1)
         if info < 0:  # pragma: no cover - LAPACK argument error
             msg = f"dpstrf failed with info={info}"
             raise RuntimeError(msg)
         order = np.asarray(piv, dtype=np.int64) - 1
+        dropped = np.sort(np.concatenate([np.flatnonzero(~above), cand[order[rank:]]]))
+        self._last_dropped = core[dropped]
         # dpstrf leaves the strict upper triangle untouched: U = Lᵀ from the lower one.
-        return kern.lower_copy(c, rank).T, order[:rank], np.sort(order[rank:])
+        return kern.lower_copy(c, rank).T, cand[order[:rank]], dropped
 
     # ------------------------------------------------------------------ measurement space
     def _scaled(self, sigma: np.ndarray) -> sp.csr_array:
@@ -339,7 +375,7 @@ class PosteriorEngine:
             kern.dense_gram_lower(*kern.as_csr_parts(Uc), Wt, K)
         kdiag = np.diag(K).copy()
         if nc:
-            Uf, s, d = self._factor(K, sigma0)  # s, d index the core rays
+            Uf, s, d = self._factor(K, sigma0, core)  # s, d index the core rays
         else:
             Uf, s, d = np.zeros((0, 0), order="F"), core, core
         r = s.size

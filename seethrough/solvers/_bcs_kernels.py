@@ -24,9 +24,10 @@ cells) and every EM iteration is a numeric pass over it.
     W = (S Uᵀ)ᵀ for a sparse U directly from the kernel table: each nonzero of a
     ray adds shifted kernel rows, which for rays of ~√n cells costs less than
     the two FFTs per ray of the circulant embedding.
-``symmetric_from_lower``, ``lower_copy``, ``lower_sumsq``
-    One-pass triangle copies (the full symmetric matrix, a triangle) and the
-    squared Frobenius norm of a lower triangle.
+``symmetric_from_lower``, ``lower_copy``, ``lower_submatrix``, ``lower_sumsq``
+    One-pass triangle copies (the full symmetric matrix, a triangle, the
+    triangle of a principal submatrix) and the squared Frobenius norm of a
+    lower triangle.
 
 Triangular kernels pair row i with row m − 1 − i in their parallel loop so that
 the threads get equal work.
@@ -275,6 +276,19 @@ def symmetric_from_lower(K, shift, out):  # pragma: no cover - numba
             out[i, j] = v
             out[j, i] = v
         out[i, i] = K[i, i] + shift
+
+
+@numba.njit(cache=True, nogil=True)
+def lower_submatrix(K, idx, diag):  # pragma: no cover - numba
+    """C-order lower triangle of K[idx][:, idx] (idx increasing), diagonal ``diag``, zeros above."""
+    r = idx.size
+    out = np.zeros((r, r))
+    for a in range(r):
+        row = K[idx[a]]
+        for b in range(a):
+            out[a, b] = row[idx[b]]
+        out[a, a] = diag[a]
+    return out
 
 
 @numba.njit(cache=True, nogil=True)
