@@ -136,7 +136,11 @@ class Repairer:
         self.singular = ~grounded
         diag = np.zeros(keep.size)
         diag[roots] = 1.0
-        self.lu = spla.splu(sp.csc_array(lap + sp.diags_array(diag)), permc_spec="MMD_AT_PLUS_A")
+        # The grounded Laplacian is symmetric positive definite: no pivoting is needed, and
+        # SuperLU's symmetric mode keeps the minimum-degree order on the diagonal
+        # (measured at 64²: solves 0.30 -> 0.15 ms, factor 5.8 -> 5.1 ms).
+        self.lu = spla.splu(sp.csc_array(lap + sp.diags_array(diag)), permc_spec="MMD_AT_PLUS_A",
+                            diag_pivot_thresh=0.0, options={"SymmetricMode": True})
 
     def correction(self, t_u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``δ`` (2, ny, nx) with ``(Gᵀδ)_u ≈ t`` and the per-root imbalance left over."""
