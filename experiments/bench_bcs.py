@@ -29,14 +29,15 @@ The map is ``seethrough.maps.builtin_map("fig13", shape)`` with α = x
 "random", rate=15, seed=s)`` and ``seethrough.rays.ray_matrix``; the data are
 noiseless, ỹ = Φα.
 
-Threads: the figures depend on the BLAS / FFT / numba threads.  The reports
-are made with ``OPENBLAS_NUM_THREADS=1 NUMBA_NUM_THREADS=2`` on a 2-core
-machine: the solver's numba kernels use both cores, BLAS one.  Two BLAS
-threads make the m = 614 Cholesky slower there, not faster, and BLAS threads
-waiting for work compete with numba's (oversubscribed multi-threaded BLAS can
-be 10× slower and erratic); the dense-Woodbury baseline gains about 1.2× from
-a second BLAS thread.  The FFTs run on one thread.  The table records the
-setting (and the numba thread count actually used) and the load average.
+Threads: the figures depend on the BLAS / FFT / numba threads.  The solver
+runs its dense algebra on one OpenBLAS thread whatever the setting (two BLAS
+threads make the m = 614 Cholesky slower on a 2-core machine, and BLAS
+threads waiting for work compete with numba's); its numba kernels use every
+numba thread.  The baselines use numpy's BLAS as configured (by default all
+cores: the straightforward implementation a user would run; about 0.5 s per
+dense-Woodbury iteration on 2 cores, 0.7 s on one).  The FFTs run on one
+thread.  The table records the BLAS setting, the numba thread count actually
+used and the load average.
 
 Run ``python -m experiments.bench_bcs`` (``--quick`` for a short check;
 ``--force`` to overwrite ``reports/bench_bcs.csv`` / ``.md``).

@@ -254,25 +254,26 @@ class PosteriorEngine:
         out[np.isin(core, self._last_dropped)] = True
         try_set = np.flatnonzero(~out)
         left = np.flatnonzero(out & above)
-        if out.any():
-            C = kern.lower_submatrix(K, try_set, diag[try_set])
-        else:
-            C = K.copy()
-            C.flat[::m + 1] = diag
-        # C's transpose is Fortran-ordered with C in its upper triangle: factored in
-        # place, its strict lower triangle (C's zeros) stays 0.
-        U, info = lapack.dpotrf(C.T, lower=0, clean=0, overwrite_a=1)
-        if info == 0 and float(np.min(np.diag(U), initial=np.inf)) ** 2 > tau:
-            ok = True
-            if left.size:
-                G = sla.solve_triangular(U, K[np.maximum.outer(left, try_set),
-                                              np.minimum.outer(left, try_set)].T,
-                                         lower=False, trans="T", check_finite=False)
-                ok = bool(np.all(diag[left] - np.einsum("ij,ij->j", G, G) <= tau))
-            if ok:
-                dropped = np.flatnonzero(out)
-                self._last_dropped = core[dropped]
-                return U, try_set, dropped
+        if try_set.size:
+            if out.any():
+                C = kern.lower_submatrix(K, try_set, diag[try_set])
+            else:
+                C = K.copy()
+                C.flat[::m + 1] = diag
+            # C's transpose is Fortran-ordered with C in its upper triangle: factored in
+            # place, its strict lower triangle (C's zeros) stays 0.
+            U, info = lapack.dpotrf(C.T, lower=0, clean=0, overwrite_a=1)
+            if info == 0 and float(np.min(np.diag(U))) ** 2 > tau:
+                ok = True
+                if left.size:
+                    G = sla.solve_triangular(U, K[np.maximum.outer(left, try_set),
+                                                  np.minimum.outer(left, try_set)].T,
+                                             lower=False, trans="T", check_finite=False)
+                    ok = bool(np.all(diag[left] - np.einsum("ij,ij->j", G, G) <= tau))
+                if ok:
+                    dropped = np.flatnonzero(out)
+                    self._last_dropped = core[dropped]
+                    return U, try_set, dropped
         cand = np.flatnonzero(above)
         Kc = K if cand.size == m else K[np.ix_(cand, cand)]
         k = cand.size
