@@ -169,12 +169,17 @@ def certify(
     nonneg: bool,
     active: np.ndarray | None = None,
     n_project: int = 0,
+    stop_gamma: float = 1.0,
 ) -> Repaired:
     """Make ``(z0, y)`` dual feasible: correct z on the repairer's edges, then scale.
 
     With ``nonneg``, ``active`` (bool over the unknown cells) marks where the
     bound f ≥ 0 is taken to hold with equality, so that its multiplier
     λ = Gᵀz − Aᵀy may stay positive there; elsewhere λ is driven to 0.
+    Up to ``n_project`` alternating projections pull z into the unit ball(s);
+    they stop once max ‖z_cell‖ ≤ ``stop_gamma`` (the scaling that already
+    certifies the caller's tolerance; each projection shrinks the excess by
+    about a third on the measured faces).
     """
     shape = repairer.shape
     periodic = repairer.periodic
@@ -212,7 +217,7 @@ def certify(
     for k in range(n_project):
         mag_c = np.hypot(z[0], z[1]) if isotropic else np.abs(z)
         top = float(mag_c.max(initial=0.0))
-        if top <= 1.0 + 1e-12 or (k == 0 and top > 1.5):
+        if top <= max(1.0 + 1e-12, stop_gamma) or (k == 0 and top > 1.5):
             break  # inside already, or too far out for a few projections to help
         zc = z / np.maximum(mag_c, 1.0)
         d2, _ = repairer.correction(target - grad_adjoint(zc, periodic).ravel()[keep])

@@ -219,7 +219,7 @@ def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
                 d = B.T @ r
                 y0 = max(float(d @ rhs) / max(float(d @ d), 1e-300), 0.0) * r
             y = y0 + B @ sla.cho_solve(cho, rhs - B.T @ y0)  # least change: Bᵀy = rhs
-        lb_i, yy_i = s.lower_bound(zc, y, x_u, repairer=rep, n_project=20)
+        lb_i, yy_i = s.lower_bound(zc, y, x_u, repairer=rep, n_project=20, objective=obj)
         if lb_i > lb:
             lb, yy, zz = lb_i, yy_i, s._last_z
         if obj - lb <= s.tol * max(abs(obj), 1e-12):

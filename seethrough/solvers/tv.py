@@ -478,9 +478,13 @@ class _ADMM:
         return out
 
     def lower_bound(self, z: np.ndarray, y: np.ndarray, x_u: np.ndarray,
-                    repairer: Repairer | None = None, n_project: int = 0
-                    ) -> tuple[float, np.ndarray]:
-        """A certified lower bound on the optimum from an approximate dual pair."""
+                    repairer: Repairer | None = None, n_project: int = 0,
+                    objective: float | None = None) -> tuple[float, np.ndarray]:
+        """A certified lower bound on the optimum from an approximate dual pair.
+
+        With ``objective`` (of the primal point ``x_u``), the projections of
+        :func:`certify` stop once the bound is within half the tolerance of it.
+        """
         rep = repairer or self.repairer()
         if rep.fft is not None:
             # All cells unknown: Gᵀz sums to 0, so Aᵀy must too (the row sums ℓ of A).
@@ -490,9 +494,17 @@ class _ADMM:
             else:
                 shift = float(ell @ y)
             y = y - shift * ell / max(float(ell @ ell), 1e-300)
+        stop_gamma = 1.0
+        if objective is not None and self.constraint != "penalty":
+            # Equality and ball: the dual value of (z, y)/γ is D(y)/γ, so any γ up to
+            # D(y)/(objective·(1 − tol/2)) certifies (the rest of tol covers rounding).
+            dual_y = dual_value(y, self.b_eff, self.constraint, self.eps or 0.0, 1.0)
+            goal = objective - 0.5 * self.tol * abs(objective)
+            if dual_y > 0 and goal > 0:
+                stop_gamma = dual_y / goal
         cert = certify(z, y, A_u=self.A_eff, AT_u=self.AT_eff, repairer=rep,
                        isotropic=self.isotropic, nonneg=self.nonneg, active=None,
-                       n_project=n_project)
+                       n_project=n_project, stop_gamma=stop_gamma)
         yy = cert.y / cert.gamma
         if self.constraint != "equality":
             yy = self._complete_null(yy)
