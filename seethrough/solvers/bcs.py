@@ -278,11 +278,14 @@ def bcs(
 
     * no R⁻¹: the Woodbury (m ≤ p) or cell-space form is used, never an
       inverse of R or an explicit inverse of an ill-conditioned C;
-    * pivot floor: C is factored by Cholesky; a pivot below
-      ``PIVOT_FLOOR · max C_ii`` switches to complete pivoting that keeps the
-      rays whose pivots exceed the floor (the others are numerically
-      combinations of them) — with σ₀ = 0 this is the noiseless limit
-      α̂ = RΦᵀ(ΦRΦᵀ)⁺y of consistent data, computed in a stable way;
+    * pivot floor: C is factored by Cholesky over a numerically maximal set
+      of rays — every pivot above ``PIVOT_FLOOR · max C_ii``, and every ray
+      left out with a conditional variance given the kept ones at or below
+      it (the left-out rays are numerically combinations of the kept ones);
+      the set is found by complete pivoting, or taken over from the previous
+      EM iteration when it still satisfies both conditions — with σ₀ = 0
+      this is the noiseless limit α̂ = RΦᵀ(ΦRΦᵀ)⁺y of consistent data,
+      computed in a stable way;
     * rays that meet no unknown, active cell (e.g. clipped past a corner of
       the grid) are left out of C; they still count in the σ₀ update
       (residual y_i, no variance);
