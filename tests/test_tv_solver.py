@@ -217,6 +217,35 @@ def test_infeasible_equality_is_reported() -> None:
         formulations.tv(A2, b2, grid)  # the cvxpy ground truth agrees
 
 
+def test_affine_projector_with_dependent_rows_matches_dense_projection() -> None:
+    """Projection and multiplier with rows that are combinations of others, against lstsq."""
+    import scipy.sparse as sp
+
+    from seethrough.solvers._tv_data import AffineProjector, InconsistentData
+
+    rng = np.random.default_rng(31)
+    n = 60
+    A0 = sp.random_array((25, n), density=0.2, random_state=rng, format="csr").toarray()
+    # dependent rows: a duplicate, a scaled copy and a combination of three rows
+    A = np.vstack([A0, A0[3], 2.5 * A0[7], A0[1] - 0.5 * A0[2] + A0[9], np.zeros(n)])
+    x_true = rng.standard_normal(n)
+    b = A @ x_true
+    proj = AffineProjector(sp.csr_array(A), b)
+    assert proj.n_dropped == 4  # three dependent rows and the empty one
+    q = rng.standard_normal(n)
+    # Dense reference: the minimum-norm correction q - A⁺(A q - b).
+    ref = q - np.linalg.lstsq(A, A @ q - b, rcond=None)[0]
+    np.testing.assert_allclose(proj.project(q), ref, rtol=0, atol=1e-10)
+    g = rng.standard_normal(n)
+    y = proj.expand(proj.multiplier(g))  # argmin ‖Aᵀy − g‖ on the kept rows
+    y_ref = np.linalg.lstsq(A.T, g, rcond=None)[0]
+    np.testing.assert_allclose(A.T @ y, A.T @ y_ref, rtol=0, atol=1e-10)
+    b_bad = b.copy()
+    b_bad[-2] += 1e-3  # the combination row now disagrees with its parts
+    with pytest.raises(InconsistentData):
+        AffineProjector(sp.csr_array(A), b_bad)
+
+
 def test_duplicate_empty_and_zero_only_rays() -> None:
     """Redundant rows change nothing: compare with cvxpy on the problem without them."""
     grid, A, alpha, _ = _instance(5, 9, 9, 0.35)

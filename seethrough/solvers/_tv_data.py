@@ -17,9 +17,9 @@ import contextlib
 
 import numpy as np
 import scipy.linalg as sla
-from scipy.linalg import blas
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.linalg import blas
 
 from seethrough.solvers._blas import threaded_blas
 from seethrough.solvers._tv_kernels import ray_gram
@@ -100,30 +100,40 @@ class AffineProjector:
         self.direct = A1.shape[0] <= DIRECT_MAX_ROWS
         if self.direct:
             K = _gram(A1)
-            with _threads(K.shape[0]):
-                c, piv, rank, _ = sla.lapack.dpstrf(
-                    K, lower=1, tol=rank_rtol * float(np.max(np.diag(K), initial=1.0))
-                )
+            m1 = K.shape[0]
+            tol = rank_rtol * float(np.max(np.diag(K), initial=1.0))
+            # K (C order) holds A Aᵀ in its lower triangle: its transpose is Fortran-
+            # ordered with the upper triangle, so the pivoted factor P K Pᵀ = UᵀU runs in
+            # place (no m × m copy; the factor is the only m × m array kept).
+            with _threads(m1):
+                U, piv, rank, info = sla.lapack.dpstrf(K.T, lower=0, tol=tol, overwrite_a=1)
+            if info < 0:  # pragma: no cover - LAPACK argument error
+                msg = f"dpstrf failed with info={info}"
+                raise RuntimeError(msg)
             piv = piv - 1
             keep = piv[:rank]  # pivot order, so that the factor's leading block applies
             dep = piv[rank:]
-            # Only the lower triangle is read by the triangular solves; the leading block
-            # is copied (contiguous) only when rows were dropped.
-            L11 = c if rank == c.shape[0] else np.asfortranarray(c[:rank, :rank])
             if dep.size:
-                # K holds one triangle: K[i, j] for i >= j.
-                coef = sla.cho_solve((L11, True), K[np.maximum.outer(keep, dep),
-                                                    np.minimum.outer(keep, dep)])
+                # The trailing block becomes the identity and its coupling zero, so that
+                # U = [[U₁₁, 0], [0, I]] and solves with vectors padded by zeros give
+                # U₁₁'s solves without copying U₁₁ out.
+                U[:, rank:] = 0.0
+                U[np.arange(rank, m1), np.arange(rank, m1)] = 1.0
+                # Coefficients of the dependent rows on the kept ones: K₁₁⁻¹ K₁d, with
+                # K₁d = A_keep A_depᵀ recomputed from the rays (the factor overwrote K).
+                k1d = np.zeros((m1, dep.size))
+                k1d[:rank] = (A1[keep] @ A1[dep].T).toarray()
+                coef = sla.lapack.dpotrs(U, k1d, lower=0)[0][:rank]
                 pred = coef.T @ b1[keep]
-                tol = consistency_rtol * scale_b * (1.0 + np.abs(coef).sum(axis=0))
+                tol_b = consistency_rtol * scale_b * (1.0 + np.abs(coef).sum(axis=0))
                 mism = np.abs(pred - b1[dep])
-                if np.any(mism > tol):
-                    rows = nonempty[dep[mism > tol]]
+                if np.any(mism > tol_b):
+                    rows = nonempty[dep[mism > tol_b]]
                     raise InconsistentData(rows, float(mism.max()))
             self.rows = nonempty[keep]
             self.A = sp.csr_array(A1[keep])
             self.b = b1[keep]
-            self.chol = (L11, True)
+            self.chol = (U, rank)
         else:
             self.rows = nonempty
             self.A = A1
@@ -138,10 +148,13 @@ class AffineProjector:
         """``(A Aᵀ)⁻¹ r``: Cholesky, or CG warm-started at ``x0``."""
         if self.chol is not None:
             # Two triangular solves (level-2 BLAS, called directly: measured at m = 613,
-            # 0.031 ms each against 0.043 through solve_triangular and 0.19 for potrs).
-            L = self.chol[0]
-            h = blas.dtrsv(L, np.ascontiguousarray(r, dtype=float), lower=1)
-            return blas.dtrsv(L, h, lower=1, trans=1, overwrite_x=1)
+            # 0.031 ms each against 0.043 through solve_triangular and 0.19 for potrs),
+            # with U padded by an identity block for the dropped rows (see __init__).
+            U, rank = self.chol
+            h = np.zeros(U.shape[0])
+            h[:rank] = r
+            h = blas.dtrsv(U, h, lower=0, trans=1, overwrite_x=1)
+            return blas.dtrsv(U, h, lower=0, overwrite_x=1)[:rank]
         op = spla.LinearOperator(
             (self.A.shape[0],) * 2, matvec=lambda c: self.A @ (self.AT @ c), dtype=float
         )
