@@ -28,7 +28,9 @@ from seethrough.solvers._tv_kernels import ray_gram
 # costs m³/3 flops and 8 m² bytes: 1.8 GB and about 20 s on 2 cores at the
 # limit); conjugate gradients are used instead, and they converge slowly on
 # rays (measured at 256², m = 9,830 coordinated: relative residual 1e-3 after
-# 2,000 iterations).
+# 2,000 iterations).  The limit is also a safety cap: the pivoted Cholesky of
+# scipy's bundled LAPACK (dpstrf) was measured to crash (segmentation fault)
+# from 26,000 rows on, and to take 24 s for 16,000.
 DIRECT_MAX_ROWS = 15000
 # From this many rows the factorisation runs on all BLAS threads.
 THREADED_ROWS = 2000
