@@ -220,6 +220,19 @@ def fused_w_step(f, w, uw, v, uv, qv, dw, inv_rho, relax, periodic,
     return s_gw, tv, s_g
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _v_cell(i, j, adj_dw, adj_a, f, v_old, v_new, uv, extra_dual, extra_rhs, rhs, rho,
+            sigma, relax, keep):  # pragma: no cover - compiled
+    """One cell of :func:`fused_v_step`, given (Dᵀdw)_ij and (Dᵀ(w − uw))_ij."""
+    vn = v_new[i, j]
+    vo = v_old[i, j]
+    u = uv[i, j] + relax * f[i, j] + keep * vo - vn
+    uv[i, j] = u
+    d = rho * adj_dw + sigma * (vn - vo) + extra_dual[i, j]
+    rhs[i, j] = rho * adj_a + sigma * (vn - u) + extra_rhs[i, j]
+    return (f[i, j] - vn) ** 2, d * d
+
+
 @numba.njit(cache=True, nogil=True)
 def fused_v_step(f, v_old, v_new, uv, dw, w, uw, extra_dual, extra_rhs, rhs, rho, sigma,
                  relax, periodic):  # pragma: no cover - compiled
@@ -229,24 +242,36 @@ def fused_v_step(f, v_old, v_new, uv, dw, w, uw, extra_dual, extra_rhs, rhs, rho
     ``ρ Dᵀ dw + σ (v_new − v_old) + extra_dual`` and the next right-hand side
     ``rhs = ρ Dᵀ(w − uw) + σ (v_new − uv) + extra_rhs`` (``extra_*`` carry the
     ``p ≥ 0`` split when there is one).  Returns ``(‖f − v_new‖², ‖dual‖²)``.
+
+    Interior cells take a branch-free path (the adjoint of the forward
+    differences is two differences there); the border uses :func:`_adjoint_at`
+    (measured at 64²: 0.13 ms a call with the general adjoint on every cell).
     """
     ny, nx = f.shape
     keep = 1.0 - relax
     s_fv = 0.0
     s_d = 0.0
+    for i in range(1, ny - 1):
+        for j in range(1, nx - 1):
+            adj_dw = dw[0, i, j - 1] - dw[0, i, j] + dw[1, i - 1, j] - dw[1, i, j]
+            adj_a = (w[0, i, j - 1] - uw[0, i, j - 1] - w[0, i, j] + uw[0, i, j]
+                     + w[1, i - 1, j] - uw[1, i - 1, j] - w[1, i, j] + uw[1, i, j])
+            a, b = _v_cell(i, j, adj_dw, adj_a, f, v_old, v_new, uv, extra_dual, extra_rhs,
+                           rhs, rho, sigma, relax, keep)
+            s_fv += a
+            s_d += b
     for i in range(ny):
+        border_row = i == 0 or i == ny - 1
         for j in range(nx):
-            vn = v_new[i, j]
-            vo = v_old[i, j]
-            u = uv[i, j] + relax * f[i, j] + keep * vo - vn
-            uv[i, j] = u
-            s_fv += (f[i, j] - vn) ** 2
-            d = (rho * _adjoint_at(dw, i, j, ny, nx, periodic) + sigma * (vn - vo)
-                 + extra_dual[i, j])
-            s_d += d * d
-            a = (_adjoint_at(w, i, j, ny, nx, periodic)
-                 - _adjoint_at(uw, i, j, ny, nx, periodic))
-            rhs[i, j] = rho * a + sigma * (vn - u) + extra_rhs[i, j]
+            if not border_row and 0 < j < nx - 1:
+                continue
+            adj_dw = _adjoint_at(dw, i, j, ny, nx, periodic)
+            adj_a = _adjoint_at(w, i, j, ny, nx, periodic) - _adjoint_at(uw, i, j, ny, nx,
+                                                                          periodic)
+            a, b = _v_cell(i, j, adj_dw, adj_a, f, v_old, v_new, uv, extra_dual, extra_rhs,
+                           rhs, rho, sigma, relax, keep)
+            s_fv += a
+            s_d += b
     return s_fv, s_d
 
 
