@@ -54,14 +54,25 @@ def _threads(m: int):
     return threaded_blas() if m >= THREADED_ROWS else contextlib.nullcontext()
 
 
-def _cholesky_lower(K: np.ndarray) -> np.ndarray:
-    """Cholesky factor of the SPD matrix whose lower triangle is ``K``."""
+def _cholesky_in_place(K: np.ndarray) -> np.ndarray:
+    """U with UᵀU = the SPD matrix whose lower triangle is ``K`` (C order), in K's memory.
+
+    Kᵀ is Fortran-ordered with the matrix in its upper triangle, so LAPACK
+    factors it in place: no m × m copy (the factor is the only one kept).
+    """
     with _threads(K.shape[0]):
-        L, info = sla.lapack.dpotrf(K, lower=1, clean=1)
+        U, info = sla.lapack.dpotrf(K.T, lower=0, clean=0, overwrite_a=1)
     if info != 0:
         msg = f"Cholesky factorisation failed (dpotrf info={info})"
         raise np.linalg.LinAlgError(msg)
-    return L
+    return U
+
+
+def _cho_solve_upper(U: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """(UᵀU)⁻¹ r by two triangular solves (level-2 BLAS, called directly: measured at
+    m = 613, 0.031 ms each against 0.043 through solve_triangular and 0.19 for potrs)."""
+    h = blas.dtrsv(U, np.array(r, dtype=float), lower=0, trans=1, overwrite_x=1)
+    return blas.dtrsv(U, h, lower=0, overwrite_x=1)
 
 
 class AffineProjector:
@@ -149,14 +160,11 @@ class AffineProjector:
                    rtol: float = 1e-10) -> np.ndarray:
         """``(A Aᵀ)⁻¹ r``: Cholesky, or CG warm-started at ``x0``."""
         if self.chol is not None:
-            # Two triangular solves (level-2 BLAS, called directly: measured at m = 613,
-            # 0.031 ms each against 0.043 through solve_triangular and 0.19 for potrs),
-            # with U padded by an identity block for the dropped rows (see __init__).
+            # U is padded by an identity block for the dropped rows (see __init__).
             U, rank = self.chol
             h = np.zeros(U.shape[0])
             h[:rank] = r
-            h = blas.dtrsv(U, h, lower=0, trans=1, overwrite_x=1)
-            return blas.dtrsv(U, h, lower=0, overwrite_x=1)[:rank]
+            return _cho_solve_upper(U, h)[:rank]
         op = spla.LinearOperator(
             (self.A.shape[0],) * 2, matvec=lambda c: self.A @ (self.AT @ c), dtype=float
         )
@@ -198,17 +206,14 @@ class GraphProjector:
         if self.direct:
             K = _gram(A)
             K[np.diag_indices(m)] += 1.0
-            self.chol = (_cholesky_lower(K), True)
+            self.U = _cholesky_in_place(K)
         else:
-            self.chol = None
             self._c = np.zeros(m)
 
     def project(self, q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         rhs = r - self.A @ q
-        if self.chol is not None:
-            L = self.chol[0]
-            h = sla.solve_triangular(L, rhs, lower=True, check_finite=False)
-            c = sla.solve_triangular(L, h, lower=True, trans="T", check_finite=False)
+        if self.direct:
+            c = _cho_solve_upper(self.U, rhs)
         else:
             m = self.A.shape[0]
             op = spla.LinearOperator((m, m), matvec=lambda c: c + self.A @ (self.AT @ c),
@@ -236,14 +241,13 @@ class RidgeFit:
             K = _gram(A)
             ridge = 1e-10 * max(float(np.mean(np.diag(K))), 1e-300)
             K[np.diag_indices(m)] += ridge
-            self.L = _cholesky_lower(K)
+            self.U = _cholesky_in_place(K)
         else:
             self._c = np.zeros(m)
 
     def solve_gram(self, r: np.ndarray) -> np.ndarray:
         if self.direct:
-            h = sla.solve_triangular(self.L, r, lower=True, check_finite=False)
-            return sla.solve_triangular(self.L, h, lower=True, trans="T", check_finite=False)
+            return _cho_solve_upper(self.U, r)
         m = self.A.shape[0]
         op = spla.LinearOperator((m, m), matvec=lambda c: self.A @ (self.AT @ c), dtype=float)
         self._c, _ = spla.cg(op, r, x0=self._c, rtol=1e-10, maxiter=500)
