@@ -246,6 +246,29 @@ def test_affine_projector_with_dependent_rows_matches_dense_projection() -> None
         AffineProjector(sp.csr_array(A), b_bad)
 
 
+@pytest.mark.parametrize("norm", ["anisotropic", "isotropic"])
+def test_zero_optimum_is_certified(norm) -> None:
+    """Rays that all see one cell with the same value: the constant map is the optimum (TV 0).
+
+    A relative gap alone cannot certify an optimum of 0 (the dual bound is 0 up to
+    rounding); the absolute floor of the stopping rule must.
+    """
+    A = np.zeros((3, 16))
+    A[:, 5] = 1.0
+    out = tv(A, np.ones(3), (4, 4), norm=norm)
+    assert out.status == OPTIMAL
+    assert abs(out.objective) < 1e-9
+    np.testing.assert_allclose(out.x, np.ones((4, 4)), atol=1e-8)
+
+
+def test_all_rays_empty() -> None:
+    """No ray sees a cell: every map fits, the least-norm one (zero) has TV 0."""
+    for constraint, kw in (("equality", {}), ("ball", {"eps": 0.1}), ("penalty", {"mu": 1.0})):
+        out = tv(np.zeros((3, 16)), np.zeros(3), (4, 4), constraint=constraint, **kw)
+        assert out.status == OPTIMAL
+        np.testing.assert_array_equal(out.x, np.zeros((4, 4)))
+
+
 def test_duplicate_empty_and_zero_only_rays() -> None:
     """Redundant rows change nothing: compare with cvxpy on the problem without them."""
     grid, A, alpha, _ = _instance(5, 9, 9, 0.35)

@@ -71,7 +71,10 @@ def _cholesky_in_place(K: np.ndarray) -> np.ndarray:
 def _cho_solve_upper(U: np.ndarray, r: np.ndarray) -> np.ndarray:
     """(UᵀU)⁻¹ r by two triangular solves (level-2 BLAS, called directly: measured at
     m = 613, 0.031 ms each against 0.043 through solve_triangular and 0.19 for potrs)."""
-    h = blas.dtrsv(U, np.array(r, dtype=float), lower=0, trans=1, overwrite_x=1)
+    h = np.array(r, dtype=float)
+    if h.size == 0:  # no rows (every ray empty): BLAS rejects empty vectors
+        return h
+    h = blas.dtrsv(U, h, lower=0, trans=1, overwrite_x=1)
     return blas.dtrsv(U, h, lower=0, overwrite_x=1)
 
 

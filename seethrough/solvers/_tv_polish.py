@@ -222,8 +222,8 @@ def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
         lb_i, yy_i = s.lower_bound(zc, y, x_u, repairer=rep, n_project=20, objective=obj)
         if lb_i > lb:
             lb, yy, zz = lb_i, yy_i, s._last_z
-        if obj - lb <= s.tol * max(abs(obj), 1e-12):
+        if obj - lb <= s.tol * s.gap_scale(obj):
             break
-    gap = max(obj - lb, 0.0) / max(abs(obj), 1e-12)
+    gap = max(obj - lb, 0.0) / s.gap_scale(obj)
     return {"x": x, "objective": obj, "lower_bound": lb, "y": yy, "z": zz, "regions": K,
             "gap": gap}

@@ -213,8 +213,10 @@ def tv(
     for ``"ball"``) and an exactly dual-feasible pair ``(z, y)`` (the ADMM
     multipliers, or the polished face's, corrected by a minimum-norm graph
     Laplacian solve and scaled into the unit ball) give
-    ``(P(x) − D(z, y)) ≤ tol · max(|P(x)|, 1e-12)`` — a certified relative
-    duality gap (the dual objective is maximised in closed form over the
+    ``(P(x) − D(z, y)) ≤ tol · max(|P(x)|, 1e-9 P(x⁰), 1e-12)`` — a certified
+    relative duality gap, with an absolute floor a billionth of the starting
+    point's objective P(x⁰) so that an optimum of 0 (a constant map that fits
+    the data) can be certified (the dual objective is maximised in closed form over the
     part of y that empty / dependent rays leave free).  Certificates are
     computed every 10 iterations.  Otherwise stop at ``max_iter`` with ``status="max_iter"``
     and a ``ConvergenceWarning``.
@@ -356,6 +358,7 @@ class _ADMM:
         self.AT_eff = sp.csr_array(self.A_eff.T)
         self.lap = LaplacianSolver(self.shape, self.periodic)
         self._repairer: Repairer | None = None
+        self._gap_floor = 0.0  # set by run() from its starting point
 
     def repairer(self) -> Repairer:
         if self._repairer is None:
@@ -583,6 +586,8 @@ class _ADMM:
         best = {"x": self.primal_candidate(v), "obj": math.inf, "lb": -math.inf, "gap": math.inf,
                 "polished": False, "y": None}
         best["obj"] = self.objective(best["x"]) if self.feasible(best["x"]) else math.inf
+        # Absolute floor of the relative gap (see the stopping rule of tv).
+        self._gap_floor = 1e-9 * best["obj"] if math.isfinite(best["obj"]) else 0.0
         converged = False
         it = 0
         if x0 is not None:
@@ -743,4 +748,8 @@ class _ADMM:
             best["y"] = y
             best["z"] = z
         best["lb"] = lb_best
-        best["gap"] = max(best["obj"] - best["lb"], 0.0) / max(abs(best["obj"]), 1e-12)
+        best["gap"] = max(best["obj"] - best["lb"], 0.0) / self.gap_scale(best["obj"])
+
+    def gap_scale(self, objective: float) -> float:
+        """Denominator of the relative gap: max(|P(x)|, 1e-9 P(x⁰), 1e-12)."""
+        return max(abs(objective), self._gap_floor, 1e-12)
