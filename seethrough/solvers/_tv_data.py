@@ -68,10 +68,12 @@ def _cholesky_in_place(K: np.ndarray) -> np.ndarray:
     return U
 
 
-def _cho_solve_upper(U: np.ndarray, r: np.ndarray) -> np.ndarray:
+def _cho_solve_upper(U: np.ndarray, r: np.ndarray, *, overwrite: bool = False) -> np.ndarray:
     """(UᵀU)⁻¹ r by two triangular solves (level-2 BLAS, called directly: measured at
-    m = 613, 0.031 ms each against 0.043 through solve_triangular and 0.19 for potrs)."""
-    h = np.array(r, dtype=float)
+    m = 613, 0.031 ms each against 0.043 through solve_triangular and 0.19 for potrs).
+
+    ``r`` is copied unless ``overwrite`` (a float array the caller no longer needs)."""
+    h = r if overwrite else np.array(r, dtype=float)
     if h.size == 0:  # no rows (every ray empty): BLAS rejects empty vectors
         return h
     h = blas.dtrsv(U, h, lower=0, trans=1, overwrite_x=1)
@@ -163,11 +165,13 @@ class AffineProjector:
                    rtol: float = 1e-10) -> np.ndarray:
         """``(A Aᵀ)⁻¹ r``: Cholesky, or CG warm-started at ``x0``."""
         if self.chol is not None:
-            # U is padded by an identity block for the dropped rows (see __init__).
             U, rank = self.chol
+            if rank == U.shape[0]:
+                return _cho_solve_upper(U, r)
+            # U is padded by an identity block for the dropped rows (see __init__).
             h = np.zeros(U.shape[0])
             h[:rank] = r
-            return _cho_solve_upper(U, h)[:rank]
+            return _cho_solve_upper(U, h, overwrite=True)[:rank]
         op = spla.LinearOperator(
             (self.A.shape[0],) * 2, matvec=lambda c: self.A @ (self.AT @ c), dtype=float
         )

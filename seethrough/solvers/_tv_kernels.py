@@ -261,10 +261,9 @@ def fused_v_step(f, v_old, v_new, uv, dw, w, uw, extra_dual, extra_rhs, rhs, rho
             s_fv += a
             s_d += b
     for i in range(ny):
-        border_row = i == 0 or i == ny - 1
-        for j in range(nx):
-            if not border_row and 0 < j < nx - 1:
-                continue
+        # Border cells only: the whole first and last rows, the two end cells of the others.
+        step = 1 if i == 0 or i == ny - 1 else max(nx - 1, 1)
+        for j in range(0, nx, step):
             adj_dw = _adjoint_at(dw, i, j, ny, nx, periodic)
             adj_a = _adjoint_at(w, i, j, ny, nx, periodic) - _adjoint_at(uw, i, j, ny, nx,
                                                                           periodic)
