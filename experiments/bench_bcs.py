@@ -227,9 +227,12 @@ def speed_rows(*, quick: bool, repeat: int, seed: int) -> list[dict[str, Any]]:
     for size, case, res, ctol in sizes:
         data = problem(size, res, seed=seed)
         opts = {} if ctol is None else {"correlation_tol": ctol}
-        _quiet_bcs(data["A"], data["y"], data["grid"], zeta=ZETA, max_iter=2)  # numba warm-up
+        # numba warm-up: 20 iterations reach every kernel (the carried-over dropped rays and
+        # the pivoted fallback appear only after the first few), so no compilation is timed.
+        _quiet_bcs(data["A"], data["y"], data["grid"], zeta=ZETA, max_iter=20, **opts)
         t, c, sol = _median_time(lambda d=data, o=opts: _quiet_bcs(
-            d["A"], d["y"], d["grid"], zeta=ZETA, tol=EM_TOL, max_iter=tau, **o), 1)
+            d["A"], d["y"], d["grid"], zeta=ZETA, tol=EM_TOL, max_iter=tau, **o),
+            repeat if size <= 64 else 1)
         label = "seethrough.bcs em (whole run)" + ("" if ctol is None
                                                    else f", correlation_tol={ctol:g}")
         rows.append({"section": "speed", "case": f"({case}) {size}x{size}, zeta={ZETA} m, "

@@ -23,12 +23,13 @@ measurement space (m ≤ p, p = number of cells with σ_k > 0)
     pseudo-inverse, α̂ = RAᵀ(ARAᵀ)⁺y).  K is symmetric and only its lower
     triangle is formed.  With S applied by FFT (or dense) W = S Uᵀ is dense
     and diag Σ = σ² ∘ (1 − colsum((L⁻¹ W_s)²)), with L⁻¹ the inverse of the
-    floored triangular factor (blocked inversion by halves, dtrtri on the
-    small blocks; for triangular matrices a product with the computed
-    inverse is as accurate as substitution, Du Croz & Higham 1992, and runs
-    at level-3 speed); with a truncated (sparse) S, W is sparse and diag Σ
-    reads C_ss⁻¹ = L⁻ᵀL⁻¹ (dlauum of the same inverse) only at the pairs of
-    rays that meet in each row of W.  W's sparsity pattern depends only on
+    floored triangular factor (blocked inversion by halves; for triangular
+    matrices a product with the computed inverse is as accurate as
+    substitution, Du Croz & Higham 1992, and runs at level-3 speed); with a
+    truncated (sparse) S, W is sparse and diag Σ reads C_ss⁻¹ = L⁻ᵀL⁻¹ (XXᵀ
+    of the same inverse) only at the pairs of rays that meet in each row of
+    W.  The Cholesky factor, the inverse and XXᵀ run as two-thread block
+    algorithms (:mod:`seethrough.solvers._lapack_pair`).  W's sparsity pattern depends only on
     which σ_k are > 0: it is built once and each iteration recomputes its
     values.  Neither R nor an unfloored C is ever inverted.
 
@@ -58,6 +59,7 @@ from scipy.linalg import blas, lapack
 
 from seethrough.correlation import Correlation, kernel_table
 from seethrough.solvers import _bcs_kernels as kern
+from seethrough.solvers import _lapack_pair as pair
 
 PIVOT_FLOOR = 1e-13
 """Relative floor τ/max C_ii on Cholesky pivots (and on eigenvalues in cell space).
@@ -131,32 +133,6 @@ def _repeated_rays(A: sp.csr_array) -> tuple[np.ndarray, np.ndarray, np.ndarray]
             repeat[i], origin[i] = True, j
             ratio[i] = vals[0] / A.data[A.indptr[j]]
     return repeat, origin, ratio
-
-
-_TRI_BLOCK = 128
-
-
-def _inverse_upper(U: np.ndarray) -> np.ndarray:
-    """U⁻¹ of an upper-triangular U (Fortran order, zeros below), recursively by halves.
-
-    [[U₁, U₁₂], [0, U₂]]⁻¹ = [[X₁, −X₁U₁₂X₂], [0, X₂]] with two dtrmm per level (the
-    blocked form of LAPACK's dtrtri, which at a few hundred rows is slower than this
-    recursion); blocks of at most ``_TRI_BLOCK`` rows go to dtrtri.  Zeros below.
-    """
-    n = U.shape[0]
-    if n <= _TRI_BLOCK:
-        X, info = lapack.dtrtri(U, lower=0)
-        if info != 0:  # pragma: no cover - U has a positive diagonal by construction
-            msg = f"dtrtri failed with info={info}"
-            raise RuntimeError(msg)
-        return X
-    h = n // 2
-    X = np.zeros((n, n), order="F")
-    X[:h, :h] = _inverse_upper(U[:h, :h])
-    X[h:, h:] = _inverse_upper(U[h:, h:])
-    T = blas.dtrmm(-1.0, X[:h, :h], U[:h, h:], lower=0)
-    X[:h, h:] = blas.dtrmm(1.0, X[h:, h:], T, side=1, lower=0, overwrite_b=1)
-    return X
 
 
 class PosteriorEngine:
@@ -262,7 +238,8 @@ class PosteriorEngine:
                 C.flat[::m + 1] = diag
             # C's transpose is Fortran-ordered with C in its upper triangle: factored in
             # place, its strict lower triangle (C's zeros) stays 0.
-            U, info = lapack.dpotrf(C.T, lower=0, clean=0, overwrite_a=1)
+            U = C.T
+            info = pair.cholesky_upper(U)
             if info == 0 and float(np.min(np.diag(U))) ** 2 > tau:
                 ok = True
                 if left.size:
@@ -388,9 +365,11 @@ class PosteriorEngine:
             logdet = 2.0 * float(np.sum(np.log(np.diag(Uf))))
             # U⁻¹ of the floored factor; products with it are as accurate as substitution
             # for triangular matrices and run at level-3 BLAS speed.
-            X = _inverse_upper(Uf)
+            X = Uf.copy(order="F")
+            pair.inverse_upper(X)
             if Wt is None:
-                cinv = lapack.dlauum(X, lower=0, overwrite_c=1)[0]  # C_ss⁻¹ = X Xᵀ (upper)
+                cinv = X
+                pair.lauum_upper(cinv)  # C_ss⁻¹ = X Xᵀ (upper)
                 tr_cinv = float(np.trace(cinv))
             else:
                 tr_cinv = kern.lower_sumsq(X.T)
@@ -422,7 +401,8 @@ class PosteriorEngine:
             mean = sigma * (Ws.T @ c) if r else np.zeros(self.n)
             if r:
                 # Zᵀ = Wsᵀ U⁻¹ (n_u × r, in place of Ws) with Z = L⁻¹ Ws, L = Uᵀ.
-                Zt = blas.dtrmm(1.0, X, Ws.T, side=1, lower=0, overwrite_b=1)
+                Zt = Ws.T
+                pair.times_upper(Zt, X)
                 q = np.einsum("ij,ij->j", Zt.T, Zt.T)
             else:
                 q = np.zeros(self.n)

@@ -1,0 +1,100 @@
+"""Tests of the two-thread dense kernels (seethrough.solvers._lapack_pair).
+
+References are numpy's own routines on the same matrices: ``numpy.linalg.cholesky``,
+``numpy.linalg.inv`` of the triangle, and plain products.  Sizes straddle every
+block threshold (the LAPACK leaves and the two-task split).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import pytest
+
+from seethrough.solvers import _lapack_pair as pair
+from seethrough.solvers._blas import single_thread_blas
+
+SIZES = [1, 2, 7, 64, 65, 129, 193, 300, 517]
+
+
+def spd(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    B = rng.standard_normal((n, n + 3))
+    return B @ B.T / n + 0.1 * np.eye(n)
+
+
+def with_garbage_below(upper: np.ndarray, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """A Fortran array with ``upper``'s upper triangle and random values below (must stay)."""
+    below = np.tril(np.random.default_rng(seed).standard_normal(upper.shape), -1)
+    return np.asfortranarray(np.triu(upper) + below), below
+
+
+@pytest.mark.parametrize("n", SIZES)
+def test_cholesky_inverse_and_lauum_match_numpy(n):
+    C = spd(n)
+    a, below = with_garbage_below(C)
+    with single_thread_blas():
+        assert pair.cholesky_upper(a) == 0
+    U = np.triu(a)
+    U_ref = np.linalg.cholesky(C).T
+    np.testing.assert_allclose(U, U_ref, rtol=0, atol=1e-12 * np.abs(U_ref).max())
+    np.testing.assert_array_equal(np.tril(a, -1), below)  # the lower triangle is untouched
+
+    x, below = with_garbage_below(U_ref, seed=2)
+    with single_thread_blas():
+        pair.inverse_upper(x)
+    X_ref = np.linalg.inv(U_ref)
+    np.testing.assert_allclose(np.triu(x), X_ref, rtol=0, atol=1e-12 * np.abs(X_ref).max())
+    np.testing.assert_array_equal(np.tril(x, -1), below)
+
+    c, below = with_garbage_below(X_ref, seed=3)
+    with single_thread_blas():
+        pair.lauum_upper(c)
+    Cinv = X_ref @ X_ref.T
+    np.testing.assert_allclose(np.triu(c), np.triu(Cinv), rtol=0,
+                               atol=1e-12 * np.abs(Cinv).max())
+    np.testing.assert_array_equal(np.tril(c, -1), below)
+    np.testing.assert_allclose(np.triu(c), np.triu(np.linalg.inv(C)), rtol=0,
+                               atol=1e-9 * np.abs(Cinv).max())
+
+
+@pytest.mark.parametrize("n", [3, 200, 401])
+def test_times_upper_matches_product(n):
+    rng = np.random.default_rng(n)
+    X = np.triu(rng.standard_normal((n, n)))
+    b = np.asfortranarray(rng.standard_normal((333, n)))
+    expected = b @ X
+    with single_thread_blas():
+        pair.times_upper(b, np.asfortranarray(X))
+    np.testing.assert_allclose(b, expected, rtol=0, atol=1e-12 * np.abs(expected).max())
+
+
+@pytest.mark.parametrize(("n", "bad"), [(5, 3), (300, 10), (300, 201), (517, 516)])
+def test_not_positive_definite_reports_the_minor_like_lapack(n, bad):
+    C = spd(n)
+    C[bad, bad] = -1.0  # the leading minor of order bad + 1 is the first that fails
+    for i in range(n):
+        if i != bad:
+            C[bad, i] = C[i, bad] = 0.0
+    a = np.asfortranarray(C)
+    with single_thread_blas():
+        assert pair.cholesky_upper(a) == bad + 1
+
+
+def test_result_does_not_depend_on_the_number_of_threads():
+    C = spd(401, seed=5)
+    outs = []
+    before = numba.get_num_threads()
+    try:
+        for threads in (1, before):
+            numba.set_num_threads(threads)
+            a = np.asfortranarray(C)
+            with single_thread_blas():
+                pair.cholesky_upper(a)
+                x = np.asfortranarray(np.triu(a))
+                pair.inverse_upper(x)
+                pair.lauum_upper(x)
+            outs.append(x)
+    finally:
+        numba.set_num_threads(before)
+    np.testing.assert_array_equal(outs[0], outs[1])
