@@ -363,9 +363,10 @@ class PosteriorEngine:
             v, _ = lapack.dtrtrs(Uf, ys, lower=0, trans=1)
             c, _ = lapack.dtrtrs(Uf, v, lower=0, trans=0)
             logdet = 2.0 * float(np.sum(np.log(np.diag(Uf))))
-            # U⁻¹ of the floored factor; products with it are as accurate as substitution
-            # for triangular matrices and run at level-3 BLAS speed.
-            X = Uf.copy(order="F")
+            # U⁻¹ of the floored factor, in place of U (not needed after this); products
+            # with it are as accurate as substitution for triangular matrices and run at
+            # level-3 BLAS speed.
+            X = Uf
             pair.inverse_upper(X)
             if Wt is None:
                 cinv = X
@@ -429,8 +430,13 @@ class PosteriorEngine:
             rd = y[np.concatenate([core[d], reps])] - Kds @ c
             schur = kdd
             if r:
-                G = sla.solve_triangular(Uf, Kds.T, lower=False, trans="T", check_finite=False)
-                schur = schur - np.einsum("ij,ij->j", G, G)
+                # k_jᵀ C_ss⁻¹ k_j: ‖U⁻ᵀk_j‖² = ‖Xᵀk_j‖² (dense path), or from C_ss⁻¹ itself.
+                if Wt is None:
+                    G = blas.dsymm(1.0, cinv, Kds.T, lower=0)
+                    schur = schur - np.einsum("ij,ij->j", Kds.T, G)
+                else:
+                    G = blas.dtrmm(1.0, X, Kds.T, trans_a=1, lower=0)
+                    schur = schur - np.einsum("ij,ij->j", G, G)
             resid2 += float(rd @ rd)
             trace_asa += float(np.sum(np.maximum(schur, 0.0)))
         r2_dead = float(y[dead] @ y[dead])
