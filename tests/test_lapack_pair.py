@@ -98,3 +98,43 @@ def test_result_does_not_depend_on_the_number_of_threads():
     finally:
         numba.set_num_threads(before)
     np.testing.assert_array_equal(outs[0], outs[1])
+
+
+@pytest.mark.parametrize(("m", "n_dependent"), [(40, 3), (300, 1), (517, 9)])
+def test_cholesky_dropping_keeps_an_independent_set_and_its_exact_factor(m, n_dependent):
+    rng = np.random.default_rng(m)
+    rows = rng.standard_normal((m - n_dependent, m + 25))
+    mix = rng.standard_normal((n_dependent, m - n_dependent))
+    R = np.vstack([rows, mix @ rows])[rng.permutation(m)]  # dependent rows anywhere
+    K = R @ R.T
+    tol = 1e-10 * K.diagonal().max()
+    a = np.asfortranarray(np.triu(K))
+    with single_thread_blas():
+        dropped = pair.cholesky_dropping(a, tol)
+    keep = np.setdiff1d(np.arange(m), dropped)
+    assert dropped.size == n_dependent == m - np.linalg.matrix_rank(R)
+    U = np.triu(a)
+    ref = np.linalg.cholesky(K[np.ix_(keep, keep)]).T
+    np.testing.assert_allclose(U[np.ix_(keep, keep)], ref, rtol=0,
+                               atol=1e-10 * np.abs(ref).max())
+    eye = np.eye(m)
+    np.testing.assert_array_equal(U[dropped], eye[dropped])  # unit rows ...
+    np.testing.assert_array_equal(U[:, dropped], eye[:, dropped])  # ... and columns
+    # Each dropped row lies in the span of the kept ones.
+    coef = np.linalg.lstsq(R[keep].T, R[dropped].T, rcond=None)[0]
+    np.testing.assert_allclose(R[keep].T @ coef, R[dropped].T, rtol=0,
+                               atol=1e-9 * np.abs(R).max())
+
+
+def test_cholesky_dropping_of_a_full_rank_matrix_is_the_plain_factor():
+    C = spd(300, seed=9)
+    a = np.asfortranarray(C)
+    with single_thread_blas():
+        assert pair.cholesky_dropping(a, 1e-10 * C.diagonal().max()).size == 0
+    np.testing.assert_allclose(np.triu(a), np.linalg.cholesky(C).T, rtol=0,
+                               atol=1e-12 * C.max())
+
+
+def test_cholesky_dropping_rejects_a_nonpositive_tolerance():
+    with pytest.raises(ValueError, match="tol"):
+        pair.cholesky_dropping(np.eye(3, order="F"), 0.0)

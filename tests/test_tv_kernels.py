@@ -10,7 +10,7 @@ from seethrough import Grid
 from seethrough.operators import difference_matrix
 from seethrough.rays import ray_matrix
 from seethrough.sampling import sample
-from seethrough.solvers._blas import _handles, single_thread_blas, threaded_blas
+from seethrough.solvers._blas import _handles, single_thread_blas
 from seethrough.solvers._tv_kernels import fused_v_step, fused_w_step, ray_gram
 
 SHAPES = [(1, 1), (1, 5), (2, 2), (3, 1), (2, 3), (7, 9), (16, 12)]
@@ -104,12 +104,12 @@ def test_ray_gram_handles_empty_rows_and_unsorted_input() -> None:
 
 
 @pytest.mark.skipif(not _handles(), reason="no OpenBLAS found to set threads on")
-def test_threaded_blas_restores_the_outer_count_inside_a_single_thread_block() -> None:
+def test_single_thread_blas_nests_and_restores_the_count() -> None:
     get = _handles()[0][0]
     before = int(get())
     with single_thread_blas():
         assert int(get()) == 1
-        with threaded_blas():
-            assert int(get()) == before
+        with single_thread_blas():
+            assert int(get()) == 1
         assert int(get()) == 1
     assert int(get()) == before

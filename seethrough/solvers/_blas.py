@@ -30,7 +30,6 @@ _PAIRS = (
     ("openblas_get_num_threads", "openblas_set_num_threads"),
 )
 _HANDLES: list[tuple[object, object]] | None = None
-_OUTER: list[list[tuple[object, int]]] = []  # thread counts saved by the open blocks
 
 
 def _handles() -> list[tuple[object, object]]:
@@ -68,34 +67,11 @@ def single_thread_blas() -> Iterator[None]:
             put(1)
         except (OSError, ValueError):  # pragma: no cover - foreign library
             continue
-    _OUTER.append(saved)
     try:
         yield
     finally:
-        _OUTER.pop()
         for put, count in saved:
             put(count)
-
-
-@contextlib.contextmanager
-def threaded_blas() -> Iterator[None]:
-    """Inside :func:`single_thread_blas`: the thread counts from before it.
-
-    For the one large factorisation of a solve (m of several thousand), where
-    the threads do pay: measured 7 s on 2 threads against 12 s on one for
-    m = 9,830.  Outside such a block it does nothing.
-    """
-    if not _OUTER:
-        yield
-        return
-    saved = _OUTER[-1]
-    for put, count in saved:
-        put(count)
-    try:
-        yield
-    finally:
-        for put, _ in saved:
-            put(1)
 
 
 def single_threaded(fn: Callable[..., T]) -> Callable[..., T]:

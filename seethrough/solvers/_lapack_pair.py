@@ -30,7 +30,9 @@ Higham 1992), whose error bounds match the unblocked ones.  The split
 depends only on the matrix size, so the result does not depend on the
 number of threads (one thread runs the two tasks in turn; checked bitwise in
 the tests).  Arrays are Fortran-ordered; only the upper triangle is read or
-written.
+written.  Each public function runs with OpenBLAS on one thread (two tasks on a
+multi-threaded OpenBLAS oversubscribe the cores: measured 2 s instead of 3 ms
+for a 613-row factor).
 
 Measured at m = 595 on 2 cores, against scipy's LAPACK on one thread (which
 the solvers use): Cholesky 2.6 → 1.9 ms, inverse 2.6 → 1.1 ms (dtrtri: 3.7),
@@ -47,6 +49,8 @@ import numba
 import numpy as np
 from numba import types
 from numba.extending import get_cython_function_address
+
+from seethrough.solvers._blas import single_threaded
 
 LEAF = 192
 """Matrices of at most this many rows run on one thread (measured: the split gains
@@ -90,6 +94,14 @@ def _real(v):  # pragma: no cover - numba
     out = np.empty(1, dtype=np.float64)
     out[0] = v
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _copy_columns(src, dst):  # pragma: no cover - numba
+    """dst[:, :] = src for Fortran-ordered blocks, column by column (contiguous reads)."""
+    for j in range(src.shape[1]):
+        for i in range(src.shape[0]):
+            dst[i, j] = src[i, j]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -167,6 +179,7 @@ _GEMM = 3  # (k0, k1, r0, r1, c0, c1): a[r0:r1, c0:c1] −= a[k0:k1, r0:r1]ᵀ a
 _SYRK = 4  # (k0, k1, c0, c1): upper a[c0:c1, c0:c1] −= a[k0:k1, c0:c1]ᵀ a[k0:k1, c0:c1]
 _TRMM_RIGHT = 5  # (r0, r1, t0, t1): a[r0:r1, t0:t1] ← a[r0:r1, t0:t1] a[t0:t1, t0:t1]
 _TRMM_LEFT = 6  # (t0, t1, c0, c1): a[t0:t1, c0:c1] ← −a[t0:t1, t0:t1] a[t0:t1, c0:c1]
+_ZERO_ROWS = 7  # (i, j, c0, c1): a[k, c0:c1] ← 0 for the dropped rows k in [i, j)
 
 _POTRF_LEAF = 128
 """Diagonal blocks of at most this many rows are factored by dpotrf, larger ones by halves."""
@@ -181,11 +194,62 @@ dgemm between them (OpenBLAS' dtrsm runs at about a third of dgemm's rate here: 
 
 
 @numba.njit(cache=True, nogil=True)
-def _run(a, plan):  # pragma: no cover - numba
-    """Execute a plan on ``a``; the first failing dpotrf / dtrtri's info (offset), else 0."""
+def _skip_leaf(a, tol, dropped):  # pragma: no cover - numba
+    """Unblocked Cholesky of the block ``a`` (upper) that drops rows with a pivot ≤ tol.
+
+    A dropped row k gets U[k, k] = 1 and U[k, >k] = 0, so it takes no part in later
+    Schur complements; the rows kept are factored exactly as without it.
+    """
+    n = a.shape[0]
+    for k in range(n):
+        d = a[k, k]
+        if d <= tol:
+            dropped[k] = True
+            a[k, k] = 1.0
+            for q in range(k + 1, n):
+                a[k, q] = 0.0
+            continue
+        r = math.sqrt(d)
+        a[k, k] = r
+        for q in range(k + 1, n):
+            a[k, q] /= r
+        for q in range(k + 1, n):
+            f = a[k, q]
+            if f != 0.0:
+                for p in range(k + 1, q + 1):
+                    a[p, q] -= a[k, p] * f
+
+
+@numba.njit(cache=True, nogil=True)
+def _potrf_dropping(a, tol, dropped):  # pragma: no cover - numba
+    """dpotrf on ``a``; where a pivot is ≤ tol (or C is not numerically PD) the block is
+    restored and factored by ``_skip_leaf`` instead."""
+    n = a.shape[0]
+    saved = np.empty((n, n))
+    _copy_columns(a, saved)
+    ok = _potrf(a) == 0
+    if ok:
+        for k in range(n):
+            if a[k, k] * a[k, k] <= tol:
+                ok = False
+                break
+    if not ok:
+        _copy_columns(saved, a)
+        _skip_leaf(a, tol, dropped)
+
+
+@numba.njit(cache=True, nogil=True)
+def _run(a, plan, tol, dropped):  # pragma: no cover - numba
+    """Execute a plan on ``a``; the first failing dpotrf / dtrtri's info (offset), else 0.
+
+    With ``tol`` > 0 the factorisations drop rows whose pivot is ≤ tol (marked in
+    ``dropped``) instead of failing.
+    """
     for q in range(plan.shape[0]):
         op, p1, p2, p3, p4, p5, p6 = plan[q]
-        if op == _POTRF or op == _TRTRI:
+        if op == _POTRF and tol > 0:
+            _potrf_dropping(a[p1:p2, p1:p2], tol, dropped[p1:p2])
+        elif op == _POTRF or op == _TRTRI:
             info = _potrf(a[p1:p2, p1:p2]) if op == _POTRF else _trtri(a[p1:p2, p1:p2])
             if info:
                 return p1 + info
@@ -197,17 +261,22 @@ def _run(a, plan):  # pragma: no cover - numba
             _syrk(_T, -1.0, a[p1:p2, p3:p4], 1.0, a[p3:p4, p3:p4])
         elif op == _TRMM_RIGHT:
             _tri_mult(False, _R, _N, 1.0, a[p3:p4, p3:p4], a[p1:p2, p3:p4])
-        else:
+        elif op == _TRMM_LEFT:
             _tri_mult(False, _L, _N, -1.0, a[p1:p2, p1:p2], a[p1:p2, p3:p4])
+        else:  # _ZERO_ROWS: the dropped rows of a solved block leave the Schur update
+            for k in range(p1, p2):
+                if dropped[k]:
+                    for c in range(p3, p4):
+                        a[k, c] = 0.0
     return 0
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _run_pair(a, plan0, plan1):  # pragma: no cover - numba
+def _run_pair(a, plan0, plan1, tol, dropped):  # pragma: no cover - numba
     """Two plans on disjoint blocks of ``a`` at once; their infos."""
     info = np.zeros(2, dtype=np.int64)
     for t in numba.prange(2):
-        info[t] = _run(a, plan0 if t == 0 else plan1)
+        info[t] = _run(a, plan0 if t == 0 else plan1, tol, dropped)
     return info[0], info[1]
 
 
@@ -228,8 +297,8 @@ def _cholesky_plan(i: int, j: int) -> list[tuple[int, ...]]:
     if j - i <= _POTRF_LEAF:
         return _rows((_POTRF, i, j))
     h = (i + j) // 2
-    return (_cholesky_plan(i, h) + _solve_plan(i, h, h, j) + _rows((_SYRK, i, h, h, j))
-            + _cholesky_plan(h, j))
+    return (_cholesky_plan(i, h) + _solve_plan(i, h, h, j) + _rows((_ZERO_ROWS, i, h, h, j))
+            + _rows((_SYRK, i, h, h, j)) + _cholesky_plan(h, j))
 
 
 def _inverse_plan(i: int, j: int) -> list[tuple[int, ...]]:
@@ -246,11 +315,16 @@ def _plan(kind: str, *args: int) -> np.ndarray:
     return np.array(rows, dtype=np.int64).reshape(-1, 7)
 
 
-def _pair(a: np.ndarray, first: list, second: list) -> tuple[int, int]:
+def _pair(a: np.ndarray, first: list, second: list, tol: float = 0.0,
+          dropped: np.ndarray | None = None) -> tuple[int, int]:
     empty = np.zeros((0, 7), dtype=np.int64)
     p0 = np.array(first, dtype=np.int64).reshape(-1, 7) if first else empty
     p1 = np.array(second, dtype=np.int64).reshape(-1, 7) if second else empty
-    return _run_pair(a, p0, p1)
+    return _run_pair(a, p0, p1, tol, _no_drops(a) if dropped is None else dropped)
+
+
+def _no_drops(a: np.ndarray) -> np.ndarray:
+    return np.zeros(a.shape[0], dtype=bool)
 
 
 def _split_equal_work(k: int) -> int:
@@ -261,6 +335,7 @@ def _split_equal_work(k: int) -> int:
 # --------------------------------------------------------------------------- public
 
 
+@single_threaded
 def cholesky_upper(a: np.ndarray) -> int:
     """In place: the upper triangle of the Fortran array ``a`` (C) becomes U, C = UᵀU.
 
@@ -268,30 +343,60 @@ def cholesky_upper(a: np.ndarray) -> int:
     positive definite (the factor is then incomplete).  The strict lower
     triangle is not touched.
     """
+    return _cholesky(a, 0.0, _no_drops(a))
+
+
+@single_threaded
+def cholesky_dropping(a: np.ndarray, tol: float) -> np.ndarray:
+    """Cholesky in place that drops the rows whose pivot is ≤ ``tol``; their indices.
+
+    Rows are taken in order; a row whose Schur-complement diagonal (its squared
+    distance to the span of the rows kept before it, for a Gram matrix) is ≤ tol
+    is dropped.  The factor U of the rows kept is the Cholesky factor of their
+    submatrix; each dropped row and column of ``a`` becomes the unit vector, so
+    that with zeros at the dropped positions, solves with the whole U give the
+    kept submatrix's solves.  Every kept pivot exceeds tol.
+    """
+    if not tol > 0:
+        msg = f"tol: expected a number > 0, got {tol!r}"
+        raise ValueError(msg)
+    dropped = _no_drops(a)
+    _cholesky(a, float(tol), dropped)
+    out = np.flatnonzero(dropped)
+    for d in out:
+        a[:d, d] = 0.0
+    return out
+
+
+def _cholesky(a: np.ndarray, tol: float, dropped: np.ndarray) -> int:
     n = a.shape[0]
     if n <= LEAF:
-        return int(_run(a, _plan("cholesky", 0, n)))
+        return int(_run(a, _plan("cholesky", 0, n), tol, dropped))
     h = n // 2
-    info = cholesky_upper(a[:h, :h])
+    info = _cholesky(a[:h, :h], tol, dropped[:h])
     if info:
         return info
     mid = h + (n - h) // 2  # U₁₂ = U₁⁻ᵀC₁₂ by column halves
     _pair(a, _solve_plan(0, h, h, mid), _solve_plan(0, h, mid, n))
+    gone = np.flatnonzero(dropped[:h])
+    if gone.size:
+        a[gone, h:] = 0.0
     c1 = h + _split_equal_work(n - h)  # C₂ −= U₁₂ᵀU₁₂ in two blocks of equal work
     _pair(a, _rows((_SYRK, 0, h, h, c1)),
           _rows((_SYRK, 0, h, c1, n), (_GEMM, 0, h, h, c1, c1, n)))
-    info = cholesky_upper(a[h:, h:])
+    info = _cholesky(a[h:, h:], tol, dropped[h:])
     return h + info if info else 0
 
 
+@single_threaded
 def inverse_upper(a: np.ndarray) -> None:
     """In place: the upper triangle of ``a`` (an upper-triangular factor U) becomes U⁻¹."""
     n = a.shape[0]
     if n <= LEAF:
-        infos = (int(_run(a, _plan("inverse", 0, n))),)
+        infos = (int(_run(a, _plan("inverse", 0, n), 0.0, _no_drops(a))),)
     else:
         h = n // 2
-        infos = _run_pair(a, _plan("inverse", 0, h), _plan("inverse", h, n))
+        infos = _run_pair(a, _plan("inverse", 0, h), _plan("inverse", h, n), 0.0, _no_drops(a))
         r = h // 2  # U₁₂X₂ by row halves, then −X₁(U₁₂X₂) by column halves
         _pair(a, _rows((_TRMM_RIGHT, 0, r, h, n)), _rows((_TRMM_RIGHT, r, h, h, n)))
         mid = h + (n - h) // 2
@@ -299,14 +404,6 @@ def inverse_upper(a: np.ndarray) -> None:
     if any(infos):  # pragma: no cover - callers pass factors with a positive diagonal
         msg = f"dtrtri failed with info={max(infos)}"
         raise RuntimeError(msg)
-
-
-@numba.njit(cache=True, nogil=True)
-def _copy_columns(src, dst):  # pragma: no cover - numba
-    """dst[:, :] = src for Fortran-ordered blocks, column by column (contiguous reads)."""
-    for j in range(src.shape[1]):
-        for i in range(src.shape[0]):
-            dst[i, j] = src[i, j]
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
@@ -322,6 +419,7 @@ def _lauum_blocks(a, h, work):  # pragma: no cover - numba
     _copy_columns(work, a[:h, h:])
 
 
+@single_threaded
 def lauum_upper(a: np.ndarray) -> None:
     """In place: the upper triangle of ``a`` (an upper-triangular X) becomes that of XXᵀ."""
     n = a.shape[0]
@@ -342,6 +440,7 @@ def _right_triangular_rows(b, x):  # pragma: no cover - numba
             _tri_mult(False, _R, _N, 1.0, x, b[r:])
 
 
+@single_threaded
 def times_upper(b: np.ndarray, x: np.ndarray) -> None:
     """In place: ``b`` (Fortran, k × r) becomes b X, X upper triangular (r × r); row halves."""
     _right_triangular_rows(b, x)

@@ -13,27 +13,21 @@ mean norm (the solver undoes the scaling).
 
 from __future__ import annotations
 
-import contextlib
-
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.linalg import blas
 
-from seethrough.solvers._blas import threaded_blas
+from seethrough.solvers import _lapack_pair as pair
 from seethrough.solvers._tv_kernels import ray_gram
 
 # Above this many rows the m x m Gram matrix is not factorised (its Cholesky
-# costs m³/3 flops and 8 m² bytes: 1.8 GB and about 20 s on 2 cores at the
-# limit); conjugate gradients are used instead, and they converge slowly on
-# rays (measured at 256², m = 9,830 coordinated: relative residual 1e-3 after
-# 2,000 iterations).  The limit is also a safety cap: the pivoted Cholesky of
-# scipy's bundled LAPACK (dpstrf) was measured to crash (segmentation fault)
-# from 26,000 rows on, and to take 24 s for 16,000.
+# costs m³/3 flops and 8 m² bytes: 1.8 GB at the limit, and every ADMM
+# iteration streams the factor twice); conjugate gradients are used instead,
+# and they converge slowly on rays (measured at 256², m = 9,830 coordinated:
+# relative residual 1e-3 after 2,000 iterations).
 DIRECT_MAX_ROWS = 15000
-# From this many rows the factorisation runs on all BLAS threads.
-THREADED_ROWS = 2000
 
 
 class InconsistentData(Exception):
@@ -50,20 +44,17 @@ def _gram(A: sp.csr_array) -> np.ndarray:
     return ray_gram(A)
 
 
-def _threads(m: int):
-    return threaded_blas() if m >= THREADED_ROWS else contextlib.nullcontext()
-
-
 def _cholesky_in_place(K: np.ndarray) -> np.ndarray:
     """U with UᵀU = the SPD matrix whose lower triangle is ``K`` (C order), in K's memory.
 
-    Kᵀ is Fortran-ordered with the matrix in its upper triangle, so LAPACK
-    factors it in place: no m × m copy (the factor is the only one kept).
+    Kᵀ is Fortran-ordered with the matrix in its upper triangle, so it is
+    factored in place: no m × m copy (the factor is the only one kept).  The
+    factorisation is the two-thread block Cholesky of ``_lapack_pair``.
     """
-    with _threads(K.shape[0]):
-        U, info = sla.lapack.dpotrf(K.T, lower=0, clean=0, overwrite_a=1)
+    U = K.T
+    info = pair.cholesky_upper(U)
     if info != 0:
-        msg = f"Cholesky factorisation failed (dpotrf info={info})"
+        msg = f"Cholesky factorisation failed (leading minor {info} not positive definite)"
         raise np.linalg.LinAlgError(msg)
     return U
 
@@ -121,27 +112,20 @@ class AffineProjector:
             m1 = K.shape[0]
             tol = rank_rtol * float(np.max(np.diag(K), initial=1.0))
             # K (C order) holds A Aᵀ in its lower triangle: its transpose is Fortran-
-            # ordered with the upper triangle, so the pivoted factor P K Pᵀ = UᵀU runs in
-            # place (no m × m copy; the factor is the only m × m array kept).
-            with _threads(m1):
-                U, piv, rank, info = sla.lapack.dpstrf(K.T, lower=0, tol=tol, overwrite_a=1)
-            if info < 0:  # pragma: no cover - LAPACK argument error
-                msg = f"dpstrf failed with info={info}"
-                raise RuntimeError(msg)
-            piv = piv - 1
-            keep = piv[:rank]  # pivot order, so that the factor's leading block applies
-            dep = piv[rank:]
+            # ordered with the upper triangle, so it is factored in place (no m × m
+            # copy; the factor is the only m × m array kept).  Rows whose pivot is
+            # ≤ tol (numerically dependent on the rows before them) are dropped and
+            # become unit rows and columns of U (see pair.cholesky_dropping), so that
+            # solves with vectors that are 0 there give the kept rows' solves.
+            U = K.T
+            dep = pair.cholesky_dropping(U, tol) if m1 else np.zeros(0, dtype=np.int64)
+            keep = np.setdiff1d(np.arange(m1), dep)
             if dep.size:
-                # The trailing block becomes the identity and its coupling zero, so that
-                # U = [[U₁₁, 0], [0, I]] and solves with vectors padded by zeros give
-                # U₁₁'s solves without copying U₁₁ out.
-                U[:, rank:] = 0.0
-                U[np.arange(rank, m1), np.arange(rank, m1)] = 1.0
-                # Coefficients of the dependent rows on the kept ones: K₁₁⁻¹ K₁d, with
-                # K₁d = A_keep A_depᵀ recomputed from the rays (the factor overwrote K).
+                # Coefficients of the dependent rows on the kept ones: K_kk⁻¹ K_kd, with
+                # K_kd = A_keep A_depᵀ recomputed from the rays (the factor overwrote K).
                 k1d = np.zeros((m1, dep.size))
-                k1d[:rank] = (A1[keep] @ A1[dep].T).toarray()
-                coef = sla.lapack.dpotrs(U, k1d, lower=0)[0][:rank]
+                k1d[keep] = (A1[keep] @ A1[dep].T).toarray()
+                coef = sla.lapack.dpotrs(U, k1d, lower=0)[0][keep]
                 pred = coef.T @ b1[keep]
                 tol_b = consistency_rtol * scale_b * (1.0 + np.abs(coef).sum(axis=0))
                 mism = np.abs(pred - b1[dep])
@@ -151,7 +135,7 @@ class AffineProjector:
             self.rows = nonempty[keep]
             self.A = sp.csr_array(A1[keep])
             self.b = b1[keep]
-            self.chol = (U, rank)
+            self.chol = (U, keep if dep.size else None)
         else:
             self.rows = nonempty
             self.A = A1
@@ -165,13 +149,13 @@ class AffineProjector:
                    rtol: float = 1e-10) -> np.ndarray:
         """``(A Aᵀ)⁻¹ r``: Cholesky, or CG warm-started at ``x0``."""
         if self.chol is not None:
-            U, rank = self.chol
-            if rank == U.shape[0]:
+            U, slots = self.chol
+            if slots is None:
                 return _cho_solve_upper(U, r)
-            # U is padded by an identity block for the dropped rows (see __init__).
+            # U has unit rows and columns at the dropped rows (see __init__).
             h = np.zeros(U.shape[0])
-            h[:rank] = r
-            return _cho_solve_upper(U, h, overwrite=True)[:rank]
+            h[slots] = r
+            return _cho_solve_upper(U, h, overwrite=True)[slots]
         op = spla.LinearOperator(
             (self.A.shape[0],) * 2, matvec=lambda c: self.A @ (self.AT @ c), dtype=float
         )
