@@ -368,3 +368,26 @@ def test_nonneg_equality_returns_a_feasible_point_with_a_valid_gap_when_stopped_
     assert np.linalg.norm(ref.A @ x - ref.b) <= 1e-9 * np.linalg.norm(ref.b)
     true_gap = (out.objective - sol.objective) / sol.objective
     assert -1e-8 <= true_gap <= out.info["gap"] < 0.05
+
+
+def test_isotropic_piecewise_constant_optimum_is_polished_and_certified_early() -> None:
+    """Coordinated rays on a block map: the ℓ2-TV optimum is piecewise constant, and the
+    flat-cell face gives it exactly (cvxpy's objective to rounding) long before ADMM would
+    certify 1e-4 on its own (450 iterations at 64², measured)."""
+    from seethrough.maps import builtin_map
+    from seethrough.rays import ray_matrix
+    from seethrough.sampling import sample
+
+    # 48 x 48 at 15 %: the rays determine the map (TV of the optimum = TV of the truth);
+    # on 16-32 they do not, the optimum is not piecewise constant and ADMM alone decides.
+    grid = Grid((48, 48))
+    tx, rx = sample(grid, "coordinated", rate=15.0, seed=0)
+    A = ray_matrix(grid, tx, rx)
+    b = A @ builtin_map("fig13", (48, 48)).astype(float).ravel()
+    ref = formulations.tv(A, b, grid, norm="isotropic")
+    out = tv(A, b, grid, norm="isotropic", tol=1e-4)
+    assert out.status == OPTIMAL and out.info["polished"]
+    assert out.info["gap"] <= 1e-8  # the exact optimum, certified by the face's dual
+    assert out.objective == pytest.approx(ref.objective, rel=1e-7)
+    assert out.n_iter <= 50
+    _check_against(ref, out, A, b, kwargs={"norm": "isotropic", "constraint": "equality"})

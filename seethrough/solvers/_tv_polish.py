@@ -1,4 +1,4 @@
-"""Support identification and polishing for the anisotropic TV problems.
+"""Support identification and polishing for the TV problems.
 
 Private helper of :mod:`seethrough.solvers.tv`.  With the ℓ1 (anisotropic)
 norm of Eq. 16 the equality problem is a linear programme; its solution sits
@@ -10,6 +10,16 @@ solved exactly (least squares / the KKT system of the face for the ball and
 penalty variants), and the face's dual — signs of the non-zero differences
 fixed, the rest of z corrected on Z by a graph-Laplacian solve — certifies
 the result (see :mod:`seethrough.solvers._tv_certificate`).
+
+With the ℓ2 (isotropic) norm the problem is a second-order cone programme
+and has no vertices, but when its solution is piecewise constant (a map
+that the rays determine exactly, typical of coordinated rays) it is again
+``P c`` on the face of the cells whose whole gradient vanishes, and the same
+least-squares solve gives it exactly.  The dual then has z = ∇f/|∇f| fixed
+on the other cells and z free in the unit disc on the flat ones (FISTA from
+ADMM's multiplier, then the Laplacian correction).  When the solution is not
+piecewise constant the face's system is inconsistent or its objective no
+better than ADMM's point, and the attempt stops there (a few ms).
 """
 
 from __future__ import annotations
@@ -29,6 +39,10 @@ from seethrough.solvers._tv_kernels import grad, grad_adjoint
 # FISTA iterations for the face dual, started from ADMM's multiplier (measured: 20 certify 64²
 # coordinated at ADMM iteration 20 in 0.063 s; 100 from z = 0 took 0.1 s, 5-10 delay it to 40-70).
 _FISTA = 20
+# The isotropic face's dual (unit discs instead of boxes) needs more: measured at 64²
+# coordinated, 100 certify the first face (ADMM iteration 10, gap 3e-12); 50 certify at
+# iteration 20; 20 leave gaps of 1e-3.
+_FISTA_ISO = 100
 
 
 def _edge_ends(shape: tuple[int, int], periodic: bool) -> tuple[np.ndarray, np.ndarray,
@@ -89,8 +103,14 @@ def polish(s: Any, *, w: np.ndarray, z: np.ndarray, v: np.ndarray,
     count = s.__dict__.get("_polish_calls", 0)
     s._polish_calls = count + 1
     gv = np.abs(grad(v, s.periodic))
+    if s.isotropic:
+        # A face of the ℓ2 TV: cells whose whole gradient vanishes (both differences).
+        gv = np.broadcast_to(np.hypot(gv[0], gv[1]), gv.shape)
+        flat_w = (w[0] == 0) & (w[1] == 0)
+        faces = [np.stack([flat_w, flat_w])]
+    else:
+        faces = [w == 0]
     top = float(gv.max(initial=0.0))
-    faces = [w == 0]
     if count % 2 == 1:
         faces += [gv <= 1e-3 * top, gv <= 1e-2 * top]
     best = None
@@ -180,8 +200,22 @@ def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
     gp = grad(x, periodic)
     flat = gp.ravel()
     _, _, valid = _edge_ends(shape, periodic)
-    rep_edges = np.flatnonzero((flat == 0) & valid)
-    nz = flat != 0
+    if s.isotropic:
+        # z is g/|g| on the cells with a non-zero gradient, free (in the disc) elsewhere.
+        # Gradients at rounding level count as zero: sub-regions of one region of the
+        # optimum come out of the least-squares solve equal to ~1e-16, and fixing z to
+        # the direction of that noise makes the face's dual infeasible (measured at 64²
+        # coordinated: gap 0.85-0.9 on every face until the exact one was hit).
+        mag = np.hypot(gp[0], gp[1])
+        mag = np.where(mag <= 1e-10 * float(np.abs(x).max(initial=0.0)), 0.0, mag)
+        moving = np.stack([mag == 0, mag == 0]).ravel()
+        rep_edges = np.flatnonzero(moving & valid)
+        nz = ~moving
+        fixed = (gp / np.where(mag == 0, 1.0, mag)).ravel()
+    else:
+        rep_edges = np.flatnonzero((flat == 0) & valid)
+        nz = flat != 0
+        fixed = np.sign(flat)
     # The Laplacian of a face is factorised once and reused while the face recurs.
     cache = s.__dict__.setdefault("_repairers", {})
     key = hash(rep_edges.tobytes())
@@ -198,15 +232,19 @@ def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
     # 1e-5 at 128² random); zero, whose minimum-norm correction is the smoothest flow
     # (gaps 0.91-0.99 there, so it comes last).
     def starts():
-        z_in = np.clip(z, -1.0, 1.0)
+        if s.isotropic:
+            z_in = z / np.maximum(np.hypot(z[0], z[1]), 1.0)
+        else:
+            z_in = np.clip(z, -1.0, 1.0)
         yield z_in.ravel()
         if _FISTA:
-            yield dual_field(s, x, n_iter=_FISTA, z0=z_in)[0].ravel()
+            yield dual_field(s, x, n_iter=_FISTA_ISO if s.isotropic else _FISTA,
+                             z0=z_in)[0].ravel()
         yield np.zeros(flat.size)
 
     for start in starts():
         zc = start.copy()
-        zc[nz] = np.sign(flat[nz])
+        zc[nz] = fixed[nz]
         zc = zc.reshape(2, *shape)
         gtz = grad_adjoint(zc, periodic).ravel()[keep]
         rhs = P.T @ gtz

@@ -201,12 +201,16 @@ def tv(
     continues from it with the split ``p = f ≥ 0``.  Dense linear algebra
     runs on one BLAS thread (see ``_blas``).
 
-    **Support identification and polishing.**  Every 10 iterations, for the
-    anisotropic norm, the differences that ADMM's shrinkage sets to zero
+    **Support identification and polishing.**  Every 10 iterations (backing
+    off geometrically), the differences that ADMM's shrinkage sets to zero
+    (for the isotropic norm: the cells whose whole gradient it sets to zero)
     define regions of equal value; the reduced problem on that face (a
     least-squares system in one value per region) is solved exactly and
-    checked as below.  This gives the exact LP vertex once the support has
-    settled, typically long before ADMM converges.
+    checked as below.  For the anisotropic norm this gives the exact LP
+    vertex once the support has settled, typically long before ADMM
+    converges; for the isotropic norm it gives the exact optimum when that is
+    piecewise constant (measured at 64² with coordinated rays: certified at
+    iteration 10 instead of 450), and otherwise ADMM goes on.
 
     **Stopping rule.**  Stop with ``status="optimal"`` when a primal point
     ``x`` (feasible to rounding for ``"equality"``; ``‖Ax − b‖ ≤ eps(1 + tol)``
@@ -592,7 +596,7 @@ class _ADMM:
         it = 0
         if x0 is not None:
             # A warm start at the optimum is certified before any iteration.
-            self._check(best, v=v, z=rho * uw, lam_v=sigma * uv, w=w, do_polish=not iso)
+            self._check(best, v=v, z=rho * uw, lam_v=sigma * uv, w=w, do_polish=True)
             converged = best["gap"] <= self.tol
         if converged:
             max_iter = 0
@@ -717,7 +721,7 @@ class _ADMM:
         return rhs
 
     def _check(self, best, *, v, z, lam_v, w, do_polish) -> None:
-        """Certificate at the ADMM iterate, then (anisotropic) the polished face."""
+        """Certificate at the ADMM iterate, then the polished face."""
         x = self.primal_candidate(v)
         x_u = x.ravel()[self.keep]
         if self.feasible(x):
@@ -725,7 +729,7 @@ class _ADMM:
             for y in self.multipliers_from_field(z, lam_v):
                 lb, yy = self.lower_bound(z, y, x_u)
                 self._update_best(best, x, obj, lb, yy, polished=False, z=self._last_z)
-        if do_polish and not self.isotropic:
+        if do_polish:
             pol = polish(self, w=w, z=z, v=v, best_objective=best["obj"])
             if pol is not None:
                 self._update_best(best, pol["x"], pol["objective"], pol["lower_bound"],
