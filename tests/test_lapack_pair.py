@@ -138,3 +138,12 @@ def test_cholesky_dropping_of_a_full_rank_matrix_is_the_plain_factor():
 def test_cholesky_dropping_rejects_a_nonpositive_tolerance():
     with pytest.raises(ValueError, match="tol"):
         pair.cholesky_dropping(np.eye(3, order="F"), 0.0)
+
+
+def test_empty_matrices_are_no_ops():
+    a = np.zeros((0, 0), order="F")
+    assert pair.cholesky_upper(a) == 0
+    assert pair.cholesky_dropping(a, 1.0).size == 0
+    pair.inverse_upper(a)
+    pair.lauum_upper(a)
+    pair.times_upper(np.zeros((0, 0), order="F"), a)

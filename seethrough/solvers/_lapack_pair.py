@@ -370,6 +370,8 @@ def cholesky_dropping(a: np.ndarray, tol: float) -> np.ndarray:
 
 def _cholesky(a: np.ndarray, tol: float, dropped: np.ndarray) -> int:
     n = a.shape[0]
+    if n == 0:
+        return 0
     if n <= LEAF:
         return int(_run(a, _plan("cholesky", 0, n), tol, dropped))
     h = n // 2
@@ -392,6 +394,8 @@ def _cholesky(a: np.ndarray, tol: float, dropped: np.ndarray) -> int:
 def inverse_upper(a: np.ndarray) -> None:
     """In place: the upper triangle of ``a`` (an upper-triangular factor U) becomes U⁻¹."""
     n = a.shape[0]
+    if n == 0:
+        return
     if n <= LEAF:
         infos = (int(_run(a, _plan("inverse", 0, n), 0.0, _no_drops(a))),)
     else:
@@ -423,6 +427,8 @@ def _lauum_blocks(a, h, work):  # pragma: no cover - numba
 def lauum_upper(a: np.ndarray) -> None:
     """In place: the upper triangle of ``a`` (an upper-triangular X) becomes that of XXᵀ."""
     n = a.shape[0]
+    if n == 0:
+        return
     if n <= LEAF:
         _lauum(a)
         return
@@ -443,4 +449,5 @@ def _right_triangular_rows(b, x):  # pragma: no cover - numba
 @single_threaded
 def times_upper(b: np.ndarray, x: np.ndarray) -> None:
     """In place: ``b`` (Fortran, k × r) becomes b X, X upper triangular (r × r); row halves."""
-    _right_triangular_rows(b, x)
+    if b.size:
+        _right_triangular_rows(b, x)
