@@ -55,18 +55,17 @@ def dual_field(s: Any, x: np.ndarray, *, n_iter: int = 200, refit_every: int = 1
         y_fixed = r / nr if nr > 0 else np.zeros_like(r)  # direction; scaled by LS below
     else:
         y_fixed = None
+    d_fixed = s.A_eff.T @ y_fixed if s.constraint == "ball" else None
 
     def fit_y(z: np.ndarray) -> np.ndarray:
-        u = grad_adjoint(z, periodic).ravel()[keep]
+        return fit_from(grad_adjoint(z, periodic).ravel()[keep])
+
+    def fit_from(u: np.ndarray) -> np.ndarray:  # y for the divergence u = (Gᵀz)_u
         if y_fixed is None:
             return s.fit.multiplier(u)
         if s.constraint == "ball":
-            d = s.A_eff.T @ y_fixed
-            return max(float(d @ u) / max(float(d @ d), 1e-300), 0.0) * y_fixed
+            return max(float(d_fixed @ u) / max(float(d_fixed @ d_fixed), 1e-300), 0.0) * y_fixed
         return y_fixed
-
-    def residual(z: np.ndarray, aty: np.ndarray) -> np.ndarray:
-        return grad_adjoint(z, periodic).ravel()[keep] - aty
 
     def project(z: np.ndarray) -> np.ndarray:
         if s.isotropic:
@@ -82,14 +81,15 @@ def dual_field(s: Any, x: np.ndarray, *, n_iter: int = 200, refit_every: int = 1
     ny, nx = s.shape
     y = fit_y(z)
     aty = s.AT_eff @ y
+    full = np.zeros(ny * nx)  # the zero cells stay 0
     for k in range(n_iter):
+        u = grad_adjoint(zk, periodic).ravel()[keep]
         if k % refit_every == 0:
             # y eliminated (refitted at the extrapolated point, one Gram solve per step):
             # the step is then a gradient step of ½‖Π Gᵀz‖².
-            y = fit_y(zk)
+            y = fit_from(u)
             aty = s.AT_eff @ y
-        full = np.zeros(ny * nx)
-        full[keep] = residual(zk, aty)
+        full[keep] = u - aty
         z_new = project(zk - step * grad(full.reshape(ny, nx), periodic))
         t_new = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
         zk = z_new + ((t - 1.0) / t_new) * (z_new - z)
