@@ -43,6 +43,11 @@ _FISTA = 20
 # coordinated, 100 certify the first face (ADMM iteration 10, gap 3e-12); 50 certify at
 # iteration 20; 20 leave gaps of 1e-3.
 _FISTA_ISO = 100
+_ISO_GO_ON = 0.05
+# Isotropic faces with more regions than this fraction of the rays are not tried: a
+# piecewise-constant optimum that the rays pin down has far fewer regions (9-50 for the
+# benchmark maps against 614-9,830 rays), and the face's least-squares solve costs K³.
+_ISO_MAX_REGIONS = 0.25
 
 
 def _edge_ends(shape: tuple[int, int], periodic: bool) -> tuple[np.ndarray, np.ndarray,
@@ -154,6 +159,8 @@ def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
         K = ids.size
         if K == 0 or K > A.shape[0]:
             return None  # more regions than rays: not a vertex, the face is not settled yet
+        if s.isotropic and K > _ISO_MAX_REGIONS * A.shape[0]:
+            return None
         B = np.asarray((A @ P).toarray()) if sp.issparse(A @ P) else np.asarray(A @ P)
         counts = np.asarray(P.sum(axis=0)).ravel()
         c0 = (P.T @ v_u) / counts
@@ -231,6 +238,11 @@ def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
     # certifies in the measured runs: gaps 0.41 / 2e-6 at 64² coordinated, 0.035 /
     # 1e-5 at 128² random); zero, whose minimum-norm correction is the smoothest flow
     # (gaps 0.91-0.99 there, so it comes last).
+    # Isotropic: FISTA goes on from its 20th step (to _FISTA_ISO in all) only when those
+    # already bring the gap within _ISO_GO_ON: a face whose point is not the optimum
+    # stays far off, and its longer run would be wasted.
+    gap_seen = [math.inf]
+
     def starts():
         if s.isotropic:
             z_in = z / np.maximum(np.hypot(z[0], z[1]), 1.0)
@@ -238,8 +250,10 @@ def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
             z_in = np.clip(z, -1.0, 1.0)
         yield z_in.ravel()
         if _FISTA:
-            yield dual_field(s, x, n_iter=_FISTA_ISO if s.isotropic else _FISTA,
-                             z0=z_in)[0].ravel()
+            z_f = dual_field(s, x, n_iter=_FISTA, z0=z_in)[0]
+            yield z_f.ravel()
+            if s.isotropic and gap_seen[0] <= _ISO_GO_ON:
+                yield dual_field(s, x, n_iter=_FISTA_ISO - _FISTA, z0=z_f)[0].ravel()
         yield np.zeros(flat.size)
 
     for start in starts():
@@ -260,6 +274,7 @@ def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
         lb_i, yy_i = s.lower_bound(zc, y, x_u, repairer=rep, n_project=20, objective=obj)
         if lb_i > lb:
             lb, yy, zz = lb_i, yy_i, s._last_z
+        gap_seen[0] = max(obj - lb, 0.0) / s.gap_scale(obj)
         if obj - lb <= s.tol * s.gap_scale(obj):
             break
     gap = max(obj - lb, 0.0) / s.gap_scale(obj)
