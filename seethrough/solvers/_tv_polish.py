@@ -43,7 +43,7 @@ _FISTA = 20
 # coordinated, 100 certify the first face (ADMM iteration 10, gap 3e-12); 50 certify at
 # iteration 20; 20 leave gaps of 1e-3.
 _FISTA_ISO = 100
-_ISO_GO_ON = 0.05
+_ISO_GO_ON = 0.5
 # Isotropic faces with more regions than this fraction of the rays are not tried: a
 # piecewise-constant optimum that the rays pin down has far fewer regions (9-50 for the
 # benchmark maps against 614-9,830 rays), and the face's least-squares solve costs K³.
@@ -239,8 +239,8 @@ def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
     # 1e-5 at 128² random); zero, whose minimum-norm correction is the smoothest flow
     # (gaps 0.91-0.99 there, so it comes last).
     # Isotropic: FISTA goes on from its 20th step (to _FISTA_ISO in all) only when those
-    # already bring the gap within _ISO_GO_ON: a face whose point is not the optimum
-    # stays far off, and its longer run would be wasted.
+    # already bring the gap within _ISO_GO_ON (measured on the exact faces at 48²: 0.1-0.3
+    # after 20 steps); a face whose point is far from optimal is not worth the longer run.
     gap_seen = [math.inf]
 
     def starts():
