@@ -663,7 +663,12 @@ class _ADMM:
                     # Back off geometrically while the face is not identified, so that
                     # polishing costs a bounded fraction of the run.
                     next_polish = it + max(_CHECK_EVERY, int(0.25 * it))
-                    self._check(best, v=v, z=rho * uw, lam_v=sigma * uv, w=w, do_polish=True)
+                    tried = self._check(best, v=v, z=rho * uw, lam_v=sigma * uv, w=w,
+                                        do_polish=True)
+                    if iso and tried and best["gap"] > self.tol:
+                        # An isotropic face's dual (FISTA with a Gram solve per step) costs
+                        # about 20-100 iterations: after a failed one, wait twice as long.
+                        next_polish = it + max(_CHECK_EVERY, it)
                 else:
                     self._check(best, v=v, z=rho * uw, lam_v=sigma * uv, w=w, do_polish=False)
                 gap_now = best["gap"]
@@ -720,8 +725,9 @@ class _ADMM:
             rhs += sigma * (p - up)
         return rhs
 
-    def _check(self, best, *, v, z, lam_v, w, do_polish) -> None:
-        """Certificate at the ADMM iterate, then the polished face."""
+    def _check(self, best, *, v, z, lam_v, w, do_polish) -> bool:
+        """Certificate at the ADMM iterate, then the polished face; whether a face's dual
+        was computed (a polished point better than the best one held)."""
         x = self.primal_candidate(v)
         x_u = x.ravel()[self.keep]
         if self.feasible(x):
@@ -734,6 +740,8 @@ class _ADMM:
             if pol is not None:
                 self._update_best(best, pol["x"], pol["objective"], pol["lower_bound"],
                                   pol["y"], polished=True, z=pol["z"])
+                return True
+        return False
 
     def _y_original(self, y: np.ndarray) -> np.ndarray:
         """A multiplier of the scaled rows back in the units of ``b`` (all rows)."""
