@@ -44,6 +44,12 @@ _FISTA = 20
 # iteration 20; 20 leave gaps of 1e-3.
 _FISTA_ISO = 100
 _ISO_GO_ON = 0.5
+# ... and another 200 when the 100 leave the gap within 1 % but above tol (at the default
+# tol = 1e-6 they reach 1e-4-1e-6 only: 64² coordinated reference problem, periodic /
+# neumann, then certified at ADMM iteration 40 / 320 in 0.44 / 0.64 s against 1,150 /
+# 1,280 iterations in 1.3 / 1.6 s).
+_ISO_CLOSE = 1e-2
+_FISTA_ISO_MORE = 200
 # Isotropic faces with more regions than this fraction of the rays are not tried: a
 # piecewise-constant optimum that the rays pin down has far fewer regions (9-50 for the
 # benchmark maps against 614-9,830 rays), and the face's least-squares solve costs K³.
@@ -253,7 +259,10 @@ def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
             z_f = dual_field(s, x, n_iter=_FISTA, z0=z_in)[0]
             yield z_f.ravel()
             if s.isotropic and gap_seen[0] <= _ISO_GO_ON:
-                yield dual_field(s, x, n_iter=_FISTA_ISO - _FISTA, z0=z_f)[0].ravel()
+                z_f = dual_field(s, x, n_iter=_FISTA_ISO - _FISTA, z0=z_f)[0]
+                yield z_f.ravel()
+                if gap_seen[0] <= _ISO_CLOSE:
+                    yield dual_field(s, x, n_iter=_FISTA_ISO_MORE, z0=z_f)[0].ravel()
         yield np.zeros(flat.size)
 
     for start in starts():
