@@ -105,27 +105,23 @@ def _copy_columns(src, dst):  # pragma: no cover - numba
 
 
 @numba.njit(cache=True, nogil=True)
-def _potrf(a):  # pragma: no cover - numba
-    """dpotrf on the square block ``a`` (upper); LAPACK's info."""
-    info = _int(0)
-    _dpotrf(_chars(_U).ctypes, _int(a.shape[0]).ctypes, a.ctypes, _int(a.strides[1] // 8).ctypes,
-            info.ctypes)
-    return info[0]
+def _ld(a):  # pragma: no cover - numba
+    """The leading dimension of a Fortran-ordered block, as LAPACK wants it."""
+    return _int(max(1, a.strides[1] // 8))
 
 
 @numba.njit(cache=True, nogil=True)
-def _trtri(a):  # pragma: no cover - numba
+def _square(op, a):  # pragma: no cover - numba
+    """dpotrf, dtrtri or dlauum (``op`` = _POTRF / _TRTRI / _LAUUM) on the square block
+    ``a`` (upper triangle); LAPACK's info."""
     info = _int(0)
-    _dtrtri(_chars(_U).ctypes, _chars(_N).ctypes, _int(a.shape[0]).ctypes, a.ctypes,
-            _int(a.strides[1] // 8).ctypes, info.ctypes)
-    return info[0]
-
-
-@numba.njit(cache=True, nogil=True)
-def _lauum(a):  # pragma: no cover - numba
-    info = _int(0)
-    _dlauum(_chars(_U).ctypes, _int(a.shape[0]).ctypes, a.ctypes, _int(a.strides[1] // 8).ctypes,
-            info.ctypes)
+    up, n, lda = _chars(_U), _int(a.shape[0]), _ld(a)
+    if op == _POTRF:
+        _dpotrf(up.ctypes, n.ctypes, a.ctypes, lda.ctypes, info.ctypes)
+    elif op == _TRTRI:
+        _dtrtri(up.ctypes, _chars(_N).ctypes, n.ctypes, a.ctypes, lda.ctypes, info.ctypes)
+    else:
+        _dlauum(up.ctypes, n.ctypes, a.ctypes, lda.ctypes, info.ctypes)
     return info[0]
 
 
@@ -136,7 +132,7 @@ def _tri_mult(solve, side, trans, alpha, t, b):  # pragma: no cover - numba
         return
     sd, up, tr, dg = _chars(side), _chars(_U), _chars(trans), _chars(_N)
     m, n, al = _int(b.shape[0]), _int(b.shape[1]), _real(alpha)
-    lt, lb = _int(t.strides[1] // 8), _int(b.strides[1] // 8)
+    lt, lb = _ld(t), _ld(b)
     if solve:
         _dtrsm(sd.ctypes, up.ctypes, tr.ctypes, dg.ctypes, m.ctypes, n.ctypes, al.ctypes,
                t.ctypes, lt.ctypes, b.ctypes, lb.ctypes)
@@ -152,8 +148,8 @@ def _syrk(trans, alpha, a, beta, c):  # pragma: no cover - numba
     if c.shape[0] == 0:
         return
     _dsyrk(_chars(_U).ctypes, _chars(trans).ctypes, _int(c.shape[0]).ctypes, _int(k).ctypes,
-           _real(alpha).ctypes, a.ctypes, _int(a.strides[1] // 8).ctypes, _real(beta).ctypes,
-           c.ctypes, _int(c.strides[1] // 8).ctypes)
+           _real(alpha).ctypes, a.ctypes, _ld(a).ctypes, _real(beta).ctypes, c.ctypes,
+           _ld(c).ctypes)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -164,8 +160,7 @@ def _gemm(ta, tb, alpha, a, b, beta, c):  # pragma: no cover - numba
         return
     _dgemm(_chars(ta).ctypes, _chars(tb).ctypes, _int(c.shape[0]).ctypes,
            _int(c.shape[1]).ctypes, _int(k).ctypes, _real(alpha).ctypes, a.ctypes,
-           _int(a.strides[1] // 8).ctypes, b.ctypes, _int(b.strides[1] // 8).ctypes,
-           _real(beta).ctypes, c.ctypes, _int(c.strides[1] // 8).ctypes)
+           _ld(a).ctypes, b.ctypes, _ld(b).ctypes, _real(beta).ctypes, c.ctypes, _ld(c).ctypes)
 
 
 # --------------------------------------------------------------------------- plans
@@ -180,6 +175,7 @@ _SYRK = 4  # (k0, k1, c0, c1): upper a[c0:c1, c0:c1] −= a[k0:k1, c0:c1]ᵀ a[k
 _TRMM_RIGHT = 5  # (r0, r1, t0, t1): a[r0:r1, t0:t1] ← a[r0:r1, t0:t1] a[t0:t1, t0:t1]
 _TRMM_LEFT = 6  # (t0, t1, c0, c1): a[t0:t1, c0:c1] ← −a[t0:t1, t0:t1] a[t0:t1, c0:c1]
 _ZERO_ROWS = 7  # (i, j, c0, c1): a[k, c0:c1] ← 0 for the dropped rows k in [i, j)
+_LAUUM = 8  # not a plan step: the code of dlauum for _square
 
 _POTRF_LEAF = 128
 """Diagonal blocks of at most this many rows are factored by dpotrf, larger ones by halves."""
@@ -227,7 +223,7 @@ def _potrf_dropping(a, tol, dropped):  # pragma: no cover - numba
     n = a.shape[0]
     saved = np.empty((n, n))
     _copy_columns(a, saved)
-    ok = _potrf(a) == 0
+    ok = _square(_POTRF, a) == 0
     if ok:
         for k in range(n):
             if a[k, k] * a[k, k] <= tol:
@@ -250,7 +246,7 @@ def _run(a, plan, tol, dropped):  # pragma: no cover - numba
         if op == _POTRF and tol > 0:
             _potrf_dropping(a[p1:p2, p1:p2], tol, dropped[p1:p2])
         elif op == _POTRF or op == _TRTRI:
-            info = _potrf(a[p1:p2, p1:p2]) if op == _POTRF else _trtri(a[p1:p2, p1:p2])
+            info = _square(op, a[p1:p2, p1:p2])
             if info:
                 return p1 + info
         elif op == _TRSM:
@@ -414,12 +410,12 @@ def inverse_upper(a: np.ndarray) -> None:
 def _lauum_blocks(a, h, work):  # pragma: no cover - numba
     for t in numba.prange(2):
         if t == 0:
-            _lauum(a[:h, :h])  # X₁X₁ᵀ
+            _square(_LAUUM, a[:h, :h])  # X₁X₁ᵀ
             _syrk(_N, 1.0, a[:h, h:], 1.0, a[:h, :h])  # + X₁₂X₁₂ᵀ
         else:
             _copy_columns(a[:h, h:], work)
             _tri_mult(False, _R, _T, 1.0, a[h:, h:], work)  # X₁₂X₂ᵀ
-            _lauum(a[h:, h:])  # X₂X₂ᵀ
+            _square(_LAUUM, a[h:, h:])  # X₂X₂ᵀ
     _copy_columns(work, a[:h, h:])
 
 
@@ -430,7 +426,7 @@ def lauum_upper(a: np.ndarray) -> None:
     if n == 0:
         return
     if n <= LEAF:
-        _lauum(a)
+        _square(_LAUUM, a)
         return
     h = n // 2
     _lauum_blocks(a, h, np.empty((h, n - h), order="F"))
