@@ -26,8 +26,8 @@ cells) and every EM iteration is a numeric pass over it.
     the two FFTs per ray of the circulant embedding.
 ``symmetric_from_lower``, ``lower_copy``, ``lower_submatrix``, ``lower_sumsq``
     One-pass triangle copies (the full symmetric matrix, a triangle, the
-    triangle of a principal submatrix) and the squared Frobenius norm of a
-    lower triangle.
+    triangle of a principal submatrix into a caller's buffer) and the squared
+    Frobenius norm of a lower triangle.
 
 Triangular kernels pair row i with row m − 1 − i in their parallel loop so that
 the threads get equal work.
@@ -279,16 +279,25 @@ def symmetric_from_lower(K, shift, out):  # pragma: no cover - numba
 
 
 @numba.njit(cache=True, nogil=True)
-def lower_submatrix(K, idx, diag):  # pragma: no cover - numba
-    """C-order lower triangle of K[idx][:, idx] (idx increasing), diagonal ``diag``, zeros above."""
+def _submatrix_row(a, K, idx, diag, out):  # pragma: no cover - numba
+    row = K[idx[a]]
+    dst = out[a]
+    for b in range(a):
+        dst[b] = row[idx[b]]
+    dst[a] = diag[a]
+    for b in range(a + 1, idx.size):
+        dst[b] = 0.0
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def lower_submatrix(K, idx, diag, out):  # pragma: no cover - numba
+    """out = C-order lower triangle of K[idx][:, idx] (idx increasing), diagonal ``diag``,
+    zeros above; every entry of ``out`` (r × r, r = idx.size) is written."""
     r = idx.size
-    out = np.zeros((r, r))
-    for a in range(r):
-        row = K[idx[a]]
-        for b in range(a):
-            out[a, b] = row[idx[b]]
-        out[a, a] = diag[a]
-    return out
+    for h in numba.prange((r + 1) // 2):
+        _submatrix_row(h, K, idx, diag, out)
+        if r - 1 - h != h:
+            _submatrix_row(r - 1 - h, K, idx, diag, out)
 
 
 @numba.njit(cache=True, nogil=True)
