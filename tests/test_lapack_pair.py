@@ -147,3 +147,32 @@ def test_empty_matrices_are_no_ops():
     pair.inverse_upper(a)
     pair.lauum_upper(a)
     pair.times_upper(np.zeros((0, 0), order="F"), a)
+    assert pair.symv_upper(a, np.zeros(0)).shape == (0,)
+
+
+@pytest.mark.parametrize("n", [1, 3, 5, 128, 129, 130, 131, 300, 517])
+def test_symv_upper_matches_the_dense_product_and_ignores_the_lower_triangle(n):
+    M = spd(n, seed=7)
+    a, _ = with_garbage_below(M, seed=8)
+    x = np.random.default_rng(9).standard_normal(n)
+    np.testing.assert_allclose(pair.symv_upper(a, x), M @ x, rtol=0,
+                               atol=1e-13 * np.abs(M).sum(axis=1).max() * np.abs(x).max())
+
+
+def test_symv_upper_does_not_depend_on_the_number_of_threads():
+    a = np.asfortranarray(spd(401, seed=10))
+    x = np.random.default_rng(11).standard_normal(401)
+    before = numba.get_num_threads()
+    try:
+        outs = []
+        for threads in (1, before):
+            numba.set_num_threads(threads)
+            outs.append(pair.symv_upper(a, x))
+    finally:
+        numba.set_num_threads(before)
+    np.testing.assert_array_equal(outs[0], outs[1])
+
+
+def test_symv_upper_rejects_a_c_ordered_matrix():
+    with pytest.raises(ValueError, match="Fortran"):
+        pair.symv_upper(np.ascontiguousarray(spd(200)), np.ones(200))

@@ -10,7 +10,9 @@ from seethrough import Grid
 from seethrough.operators import difference_matrix
 from seethrough.rays import ray_matrix
 from seethrough.sampling import sample
+from seethrough.solvers import _lapack_pair as pair
 from seethrough.solvers._blas import _handles, single_thread_blas
+from seethrough.solvers._tv_data import GramSolver
 from seethrough.solvers._tv_kernels import fused_v_step, fused_w_step, ray_gram
 
 SHAPES = [(1, 1), (1, 5), (2, 2), (3, 1), (2, 3), (7, 9), (16, 12)]
@@ -113,3 +115,54 @@ def test_single_thread_blas_nests_and_restores_the_count() -> None:
             assert int(get()) == 1
         assert int(get()) == 1
     assert int(get()) == before
+
+
+def _gram_solver(M: np.ndarray, product, slots=None) -> GramSolver:
+    U = np.asfortranarray(M.copy())
+    assert pair.cholesky_upper(U) == 0
+    return GramSolver(U, product, slots)
+
+
+def test_gram_solver_before_and_after_the_switch_to_the_explicit_inverse() -> None:
+    # Ill-conditioned on purpose (κ ≈ 1e9): the explicit inverse's residual is then far
+    # above rounding, and refinement must bring it back.
+    rng = np.random.default_rng(0)
+    n = 300
+    Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    M = (Q * np.logspace(0, 9, n)) @ Q.T
+    M = 0.5 * (M + M.T)
+    gs = _gram_solver(M, lambda h: M @ h)
+    r = rng.standard_normal(n)
+    ref = np.linalg.solve(M, r)
+    first = gs.solve(r)
+    assert not gs.explicit
+    np.testing.assert_allclose(first, ref, rtol=1e-5)
+    for _ in range(gs.switch_at):
+        gs.solve(r)
+    assert gs.explicit
+    rough = gs.solve(r)
+    fine = gs.solve(r, refine=True)
+    np.testing.assert_allclose(rough, ref, rtol=1e-5)
+    res_rough = np.linalg.norm(r - M @ rough)
+    res_fine = np.linalg.norm(r - M @ fine)
+    res_subst = np.linalg.norm(r - M @ first)
+    assert res_fine <= max(10 * res_subst, 1e-13 * np.linalg.norm(r))
+    assert res_fine < res_rough
+
+
+def test_gram_solver_with_dropped_slots_matches_the_kept_block() -> None:
+    # Unit rows / columns at the dropped slots (as cholesky_dropping leaves them).
+    rng = np.random.default_rng(1)
+    kept = np.array([0, 2, 3, 5, 6])
+    B = rng.standard_normal((kept.size, 9))
+    K = B @ B.T
+    M = np.eye(7)
+    M[np.ix_(kept, kept)] = K
+    gs = _gram_solver(M, lambda h: K @ h, kept)
+    r = rng.standard_normal(kept.size)
+    ref = np.linalg.solve(K, r)
+    np.testing.assert_allclose(gs.solve(r), ref, rtol=1e-10)
+    for _ in range(gs.switch_at):
+        gs.solve(r)
+    assert gs.explicit
+    np.testing.assert_allclose(gs.solve(r, refine=True), ref, rtol=1e-10)

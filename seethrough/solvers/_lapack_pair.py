@@ -447,3 +447,88 @@ def times_upper(b: np.ndarray, x: np.ndarray) -> None:
     """In place: ``b`` (Fortran, k × r) becomes b X, X upper triangular (r × r); row halves."""
     if b.size:
         _right_triangular_rows(b, x)
+
+
+_SYMV_LEAF = 128
+"""Below this many rows the symmetric product runs as one task (thread start-up dominates)."""
+
+
+@numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
+def _symv_columns(flat, m, x, j0, j1, y):  # pragma: no cover - numba
+    # ``flat`` is the Fortran array as one contiguous vector, so that the column slices
+    # are known to be contiguous and vectorise.  Column j of the upper triangle serves
+    # row j (a dot product) and rows i < j (an axpy), so the triangle is read once; four
+    # columns go together so that each load of y[i] serves four of them (measured at
+    # m = 9,830 on one core: 44 ms one column at a time, 24 ms by four; dsymv 26 ms).
+    j = j0
+    while j + 4 <= j1:
+        c0 = flat[j * m:j * m + j]
+        c1 = flat[(j + 1) * m:(j + 1) * m + j]
+        c2 = flat[(j + 2) * m:(j + 2) * m + j]
+        c3 = flat[(j + 3) * m:(j + 3) * m + j]
+        x0, x1, x2, x3 = x[j], x[j + 1], x[j + 2], x[j + 3]
+        a0 = a1 = a2 = a3 = 0.0
+        for i in range(j):
+            xi = x[i]
+            v0, v1, v2, v3 = c0[i], c1[i], c2[i], c3[i]
+            a0 += v0 * xi
+            a1 += v1 * xi
+            a2 += v2 * xi
+            a3 += v3 * xi
+            y[i] += v0 * x0 + v1 * x1 + v2 * x2 + v3 * x3
+        for q in range(4):  # the 4 × 4 diagonal block
+            jq = j + q
+            acc = 0.0
+            for p in range(q):
+                v = flat[jq * m + j + p]
+                acc += v * x[j + p]
+                y[j + p] += v * x[jq]
+            y[jq] += acc + flat[jq * m + jq] * x[jq]
+        y[j] += a0
+        y[j + 1] += a1
+        y[j + 2] += a2
+        y[j + 3] += a3
+        j += 4
+    while j < j1:
+        col = flat[j * m:j * m + j]
+        xj = x[j]
+        acc = 0.0
+        for i in range(j):
+            v = col[i]
+            acc += v * x[i]
+            y[i] += v * xj
+        y[j] += acc + flat[j * m + j] * xj
+        j += 1
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _symv_pair(flat, m, x, c, y0, y1):  # pragma: no cover - numba
+    for t in numba.prange(2):
+        if t == 0:
+            _symv_columns(flat, m, x, 0, c, y0)
+        else:
+            _symv_columns(flat, m, x, c, m, y1)
+
+
+def symv_upper(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``a x`` for a symmetric ``a`` (Fortran order) given by its upper triangle.
+
+    Two tasks take the columns ``[0, m/√2)`` and ``[m/√2, m)`` (equal halves of the
+    triangle) into their own output vectors, added at the end: the triangle is
+    streamed once, by both cores (measured on 2 cores: m = 9,830, 26 ms for one-thread
+    dsymv and 53 ms for the two triangular solves with the Cholesky factor).  The
+    split depends only on m, so the result does not depend on the thread count.
+    """
+    m = a.shape[0]
+    if not a.flags.f_contiguous:
+        msg = "symv_upper needs a Fortran-ordered matrix"
+        raise ValueError(msg)
+    flat = a.reshape(-1, order="F")  # a view
+    x = np.ascontiguousarray(x, dtype=float)
+    y0 = np.zeros(m)
+    if m <= _SYMV_LEAF:
+        _symv_columns(flat, m, x, 0, m, y0)
+        return y0
+    y1 = np.zeros(m)
+    _symv_pair(flat, m, x, int(round(m / math.sqrt(2.0))), y0, y1)
+    return y0 + y1

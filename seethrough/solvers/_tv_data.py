@@ -13,6 +13,8 @@ mean norm (the solver undoes the scaling).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
@@ -69,6 +71,86 @@ def _cho_solve_upper(U: np.ndarray, r: np.ndarray, *, overwrite: bool = False) -
         return h
     h = blas.dtrsv(U, h, lower=0, trans=1, overwrite_x=1)
     return blas.dtrsv(U, h, lower=0, overwrite_x=1)
+
+
+def _normal(A: sp.csr_array, AT: sp.csr_array, h: np.ndarray, *, shift: float = 0.0) -> np.ndarray:
+    """(A Aᵀ + shift·I) h from the sparse rays (the exact product for refinement)."""
+    out = A @ (AT @ h)
+    return out + shift * h if shift else out
+
+
+_REFINED = 1e-14
+"""Iterative refinement stops once the residual is this small relative to the right-hand side."""
+
+
+class GramSolver:
+    """Solves with an SPD m × m matrix M from its upper Cholesky factor U (in place).
+
+    The first solves use the factor (two triangular solves).  A run that keeps
+    solving pays the explicit inverse once: U is turned in place into M⁻¹
+    (triangular inverse, then X Xᵀ, the two-thread kernels of ``_lapack_pair``)
+    and every later solve is one symmetric matrix-vector product
+    (``_lapack_pair.symv_upper``), which reads the triangle once instead of
+    twice, on both cores.  Measured on 2 cores: m = 614, 0.055 → 0.018 ms per
+    solve; m = 2,458, 1.8 → 0.53 ms; m = 9,830, 55 → 17 ms.  The switch comes
+    after ``40 + m / 80`` solves, about when the solves saved would have paid
+    for the inverse (2 ms at m = 614, 90 ms at 2,458, 5.7 s at 9,830:
+    break-even after about 55, 70 and 150 solves), so a run never pays more
+    than about twice the better of the two choices; it depends only on the
+    count, so runs are reproducible.
+
+    A product with an explicit inverse is accurate to κ(M)·eps in its residual
+    (substitution: eps), so ``solve(refine=True)`` adds steps of iterative
+    refinement with the exact product ``matvec`` (sparse, O(nnz)) until the
+    residual stops falling; callers that return a point ask for it.
+    """
+
+    def __init__(self, U: np.ndarray, matvec, slots: np.ndarray | None = None) -> None:
+        self.M = U
+        self.matvec = matvec
+        self.slots = slots
+        self.explicit = False
+        self.calls = 0
+        self.switch_at = 40 + U.shape[0] // 80
+
+    def _apply(self, r: np.ndarray) -> np.ndarray:
+        M, slots = self.M, self.slots
+        if r.size == 0:
+            return np.array(r, dtype=float)
+        if slots is None:
+            h = np.array(r, dtype=float)
+        else:
+            # M has unit rows and columns at the dropped rows (see AffineProjector).
+            h = np.zeros(M.shape[0])
+            h[slots] = r
+        if self.explicit:
+            h = pair.symv_upper(M, h)
+        else:
+            h = _cho_solve_upper(M, h, overwrite=True)
+        return h if slots is None else h[slots]
+
+    def solve(self, r: np.ndarray, *, refine: bool = False) -> np.ndarray:
+        """M⁻¹ r (on the kept rows when some were dropped)."""
+        self.calls += 1
+        if not self.explicit and self.calls > self.switch_at:
+            pair.inverse_upper(self.M)
+            pair.lauum_upper(self.M)
+            self.explicit = True
+        h = self._apply(r)
+        if refine and self.explicit and r.size:
+            e = r - self.matvec(h)
+            err = float(np.linalg.norm(e))
+            done = _REFINED * float(np.linalg.norm(r))
+            for _ in range(3):
+                if err <= done:
+                    break
+                h_new = h + self._apply(e)
+                e_new = r - self.matvec(h_new)
+                err_new = float(np.linalg.norm(e_new))
+                if err_new >= err:
+                    break
+                h, e, err = h_new, e_new, err_new
+        return h
 
 
 class AffineProjector:
@@ -135,7 +217,7 @@ class AffineProjector:
             self.rows = nonempty[keep]
             self.A = sp.csr_array(A1[keep])
             self.b = b1[keep]
-            self.chol = (U, keep if dep.size else None)
+            factor, slots = U, (keep if dep.size else None)
         else:
             self.rows = nonempty
             self.A = A1
@@ -143,32 +225,37 @@ class AffineProjector:
             self.chol = None
             self._c = np.zeros(self.A.shape[0])
         self.AT = sp.csr_array(self.A.T)
+        if self.direct:
+            # The product is bound to the arrays, not to self: no reference cycle, so the
+            # m × m array is freed as soon as the projector is (not at the next garbage
+            # collection: a fresh one costs page faults, 24 → 103 ms for the next Gram
+            # matrix at m = 2,458).
+            self.chol = GramSolver(factor, functools.partial(_normal, self.A, self.AT), slots)
         self.n_dropped = m - self.rows.size
 
     def solve_gram(self, r: np.ndarray, *, x0: np.ndarray | None = None,
-                   rtol: float = 1e-10) -> np.ndarray:
-        """``(A Aᵀ)⁻¹ r``: Cholesky, or CG warm-started at ``x0``."""
+                   rtol: float = 1e-10, refine: bool = False) -> np.ndarray:
+        """``(A Aᵀ)⁻¹ r``: Cholesky (see :class:`GramSolver`), or CG warm-started at ``x0``."""
         if self.chol is not None:
-            U, slots = self.chol
-            if slots is None:
-                return _cho_solve_upper(U, r)
-            # U has unit rows and columns at the dropped rows (see __init__).
-            h = np.zeros(U.shape[0])
-            h[slots] = r
-            return _cho_solve_upper(U, h, overwrite=True)[slots]
+            return self.chol.solve(r, refine=refine)
         op = spla.LinearOperator(
             (self.A.shape[0],) * 2, matvec=lambda c: self.A @ (self.AT @ c), dtype=float
         )
         x, _ = spla.cg(op, r, x0=x0, rtol=rtol, maxiter=500)
         return x
 
-    def project(self, q: np.ndarray) -> np.ndarray:
-        """The point of ``{A v = b}`` nearest to ``q``."""
+    def project(self, q: np.ndarray, *, exact: bool = False) -> np.ndarray:
+        """The point of ``{A v = b}`` nearest to ``q``.
+
+        ``exact``: the data residual at rounding level (a point that is returned or
+        checked for feasibility); without, it is within about κ(AAᵀ)·eps once the
+        solves use the explicit inverse (ADMM's inner steps).
+        """
         r = self.A @ q - self.b
         if self.chol is None:
             self._c = self.solve_gram(r, x0=self._c, rtol=1e-8)
             return q - self.AT @ self._c
-        return q - self.AT @ self.solve_gram(r)
+        return q - self.AT @ self.solve_gram(r, refine=exact)
 
     def multiplier(self, g: np.ndarray) -> np.ndarray:
         """``argmin_y ‖Aᵀy − g‖`` (the data multiplier that best explains ``g``)."""
@@ -197,14 +284,15 @@ class GraphProjector:
         if self.direct:
             K = _gram(A)
             K[np.diag_indices(m)] += 1.0
-            self.U = _cholesky_in_place(K)
+            self.gram = GramSolver(_cholesky_in_place(K),
+                                   functools.partial(_normal, A, self.AT, shift=1.0))
         else:
             self._c = np.zeros(m)
 
     def project(self, q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         rhs = r - self.A @ q
         if self.direct:
-            c = _cho_solve_upper(self.U, rhs)
+            c = self.gram.solve(rhs)  # t = A v is exact whatever the accuracy of c
         else:
             m = self.A.shape[0]
             op = spla.LinearOperator((m, m), matvec=lambda c: c + self.A @ (self.AT @ c),
@@ -232,13 +320,14 @@ class RidgeFit:
             K = _gram(A)
             ridge = 1e-10 * max(float(np.mean(np.diag(K))), 1e-300)
             K[np.diag_indices(m)] += ridge
-            self.U = _cholesky_in_place(K)
+            self.gram = GramSolver(_cholesky_in_place(K),
+                                   functools.partial(_normal, A, self.AT, shift=ridge))
         else:
             self._c = np.zeros(m)
 
-    def solve_gram(self, r: np.ndarray) -> np.ndarray:
+    def solve_gram(self, r: np.ndarray, *, refine: bool = False) -> np.ndarray:
         if self.direct:
-            return _cho_solve_upper(self.U, r)
+            return self.gram.solve(r, refine=refine)
         m = self.A.shape[0]
         op = spla.LinearOperator((m, m), matvec=lambda c: self.A @ (self.AT @ c), dtype=float)
         self._c, _ = spla.cg(op, r, x0=self._c, rtol=1e-10, maxiter=500)
@@ -249,8 +338,8 @@ class RidgeFit:
 
     def null_part(self, v: np.ndarray) -> np.ndarray:
         """The component of ``v`` in the null space of ``Aᵀ`` (dependent / empty rows)."""
-        return v - self.A @ (self.AT @ self.solve_gram(v))
+        return v - self.A @ (self.AT @ self.solve_gram(v, refine=True))
 
     def least_norm(self, b: np.ndarray) -> np.ndarray:
         """The least-norm least-squares solution ``Aᵀ(AAᵀ)⁻¹ b``."""
-        return self.AT @ self.solve_gram(b)
+        return self.AT @ self.solve_gram(b, refine=True)

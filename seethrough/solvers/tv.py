@@ -405,7 +405,7 @@ class _ADMM:
         x_u = v.ravel()[self.keep].copy()
         if self.constraint == "equality":
             v_u = x_u
-            x_u = self.proj.project(x_u)
+            x_u = self.proj.project(x_u, exact=True)
             if self.nonneg:
                 # Alternating projections onto {A x = b} and {x >= 0}, ending on the
                 # bound; their residual is checked by feasible().
@@ -414,7 +414,7 @@ class _ADMM:
                     x_u = np.maximum(x_u, 0.0)
                     if self.data_residual(x_u) <= tol_r:
                         break
-                    x_u = self.proj.project(x_u)
+                    x_u = self.proj.project(x_u, exact=True)
                 x_u = np.maximum(x_u, 0.0)
                 if self.data_residual(x_u) > tol_r:
                     # Geometric back-off (every 1.25× more calls), so that the dense
@@ -556,7 +556,7 @@ class _ADMM:
         # Initial point: the least-norm data fit (the paper's α⁰ of Algorithm 2) or x0.
         if x0 is None:
             if eq:
-                v_u = self.proj.project(np.zeros(keep.size))
+                v_u = self.proj.project(np.zeros(keep.size), exact=True)
             else:
                 v_u, _ = self.proj.project(np.zeros(keep.size), self.b)
             f = self.embed(v_u)
