@@ -9,6 +9,9 @@ mean norm (the solver undoes the scaling).
                      dropped when consistent and reported when not.
 ``GraphProjector``   projection onto the graph ``{(v, t) : t = A v}``, used for
                      the ``"ball"`` and ``"penalty"`` data terms.
+``GramSolver``       the solves with the m × m Gram matrices of all three: the
+                     Cholesky factor first, its explicit inverse once a run has
+                     made enough solves to pay for it.
 """
 
 from __future__ import annotations
