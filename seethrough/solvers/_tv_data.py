@@ -17,6 +17,7 @@ mean norm (the solver undoes the scaling).
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 import scipy.linalg as sla
@@ -105,16 +106,19 @@ class GramSolver:
     A product with an explicit inverse is accurate to κ(M)·eps in its residual
     (substitution: eps), so ``solve(refine=True)`` adds steps of iterative
     refinement with the exact product ``matvec`` (sparse, O(nnz)) until the
-    residual stops falling; callers that return a point ask for it.
+    residual stops falling; callers that return a point ask for it.  With
+    ``switch=False`` the factor is kept (a matrix whose κ·eps is not small, such
+    as the ridge fit's, whose multipliers feed the certificate unrefined).
     """
 
-    def __init__(self, U: np.ndarray, matvec, slots: np.ndarray | None = None) -> None:
+    def __init__(self, U: np.ndarray, matvec, slots: np.ndarray | None = None, *,
+                 switch: bool = True) -> None:
         self.M = U
         self.matvec = matvec
         self.slots = slots
         self.explicit = False
         self.calls = 0
-        self.switch_at = 40 + U.shape[0] // 80
+        self.switch_at = 40 + U.shape[0] // 80 if switch else math.inf
 
     def _apply(self, r: np.ndarray) -> np.ndarray:
         M, slots = self.M, self.slots
@@ -323,8 +327,12 @@ class RidgeFit:
             K = _gram(A)
             ridge = 1e-10 * max(float(np.mean(np.diag(K))), 1e-300)
             K[np.diag_indices(m)] += ridge
+            # κ up to ~1e10 / ridge: an explicit inverse would leave multipliers with
+            # relative errors near the certificate's tolerance (measured: the isotropic
+            # ball / penalty reference problems then stopped at max_iter, not certified).
             self.gram = GramSolver(_cholesky_in_place(K),
-                                   functools.partial(_normal, A, self.AT, shift=ridge))
+                                   functools.partial(_normal, A, self.AT, shift=ridge),
+                                   switch=False)
         else:
             self._c = np.zeros(m)
 
