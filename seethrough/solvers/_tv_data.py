@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 
 import numpy as np
 import scipy.linalg as sla
@@ -111,8 +112,8 @@ class GramSolver:
     as the ridge fit's, whose multipliers feed the certificate unrefined).
     """
 
-    def __init__(self, U: np.ndarray, matvec, slots: np.ndarray | None = None, *,
-                 switch: bool = True) -> None:
+    def __init__(self, U: np.ndarray, matvec: Callable[[np.ndarray], np.ndarray],
+                 slots: np.ndarray | None = None, *, switch: bool = True) -> None:
         self.M = U
         self.matvec = matvec
         self.slots = slots
@@ -229,7 +230,7 @@ class AffineProjector:
             self.rows = nonempty
             self.A = A1
             self.b = b1
-            self.chol = None
+            self.gram = None
             self._c = np.zeros(self.A.shape[0])
         self.AT = sp.csr_array(self.A.T)
         if self.direct:
@@ -237,14 +238,14 @@ class AffineProjector:
             # m × m array is freed as soon as the projector is (not at the next garbage
             # collection: a fresh one costs page faults, 24 → 103 ms for the next Gram
             # matrix at m = 2,458).
-            self.chol = GramSolver(factor, functools.partial(_normal, self.A, self.AT), slots)
+            self.gram = GramSolver(factor, functools.partial(_normal, self.A, self.AT), slots)
         self.n_dropped = m - self.rows.size
 
     def solve_gram(self, r: np.ndarray, *, x0: np.ndarray | None = None,
                    rtol: float = 1e-10, refine: bool = False) -> np.ndarray:
         """``(A Aᵀ)⁻¹ r``: Cholesky (see :class:`GramSolver`), or CG warm-started at ``x0``."""
-        if self.chol is not None:
-            return self.chol.solve(r, refine=refine)
+        if self.gram is not None:
+            return self.gram.solve(r, refine=refine)
         op = spla.LinearOperator(
             (self.A.shape[0],) * 2, matvec=lambda c: self.A @ (self.AT @ c), dtype=float
         )
@@ -259,7 +260,7 @@ class AffineProjector:
         solves use the explicit inverse (ADMM's inner steps).
         """
         r = self.A @ q - self.b
-        if self.chol is None:
+        if self.gram is None:
             self._c = self.solve_gram(r, x0=self._c, rtol=1e-8)
             return q - self.AT @ self._c
         return q - self.AT @ self.solve_gram(r, refine=exact)
