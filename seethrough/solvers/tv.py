@@ -186,7 +186,11 @@ def tv(
     the solver the paper uses) carried to an exact step.  The data step is
     the Euclidean projection onto ``{A f = b}`` (Cholesky of ``A Aᵀ`` once,
     with rank detection for duplicate / empty rows) or onto the graph
-    ``{(v, t): t = A v}`` followed by the prox of the ball / penalty.  Zero
+    ``{(v, t): t = A v}`` followed by the prox of the ball / penalty; a run
+    that keeps solving with the factor turns it into the explicit inverse
+    (one two-thread symmetric product per solve instead of two triangular
+    solves; returned points are refined to rounding-level residuals, see
+    ``seethrough.solvers._tv_data.GramSolver``).  Zero
     cells are pinned in the data step.  ρ = σ is adapted by residual
     balancing (Boyd et al. §3.4.1) and over-relaxation 1.6 is used.  The
     shrinkage, dual updates and residuals of one iteration run as two fused
