@@ -38,7 +38,7 @@ from seethrough.outputs import atomic_file
 from seethrough.rays import ray_matrix
 from seethrough.sampling import sample, square_route
 from seethrough.solvers import tv
-from seethrough.solvers._tv_data import DIRECT_MAX_ROWS
+from seethrough.solvers._tv_data import direct_max_rows
 
 VARIANTS: dict[str, dict] = {
     "anisotropic-equality": {"norm": "anisotropic", "constraint": "equality"},
@@ -83,7 +83,7 @@ def run(
     cvxpy_max_size: int = 128,
     seed: int = 0,
     max_iter: int = 5000,
-    fast_max_rays: int = DIRECT_MAX_ROWS,
+    fast_max_rays: int | None = None,
     large_repeats: int = 1,
     large_max_iter: int = 1000,
     progress: bool = False,
@@ -99,10 +99,12 @@ def run(
     Sizes above ``cvxpy_max_size`` (where cvxpy is skipped as hopeless) run
     ``large_repeats`` repetitions with ``large_max_iter`` iterations: one
     iteration there costs a few tenths of a second.  Above ``fast_max_rays``
-    rays the fast solver's data step has no m x m factor and falls back to
-    conjugate gradients, which do not converge in useful time on rays; such
-    rows are recorded with ``status="skipped: ..."`` and the memory the factor
-    would need.
+    rays (default: the solver's own cap, the rays whose m x m factor fits in
+    the memory available, ``seethrough.solvers._tv_data.direct_max_rows``) the
+    fast solver's data step has no factor and falls back to conjugate
+    gradients, which do not converge in useful time on rays; such rows are
+    recorded with ``status="skipped: ..."`` and the memory the factor would
+    need.
     """
     import formulations
 
@@ -113,6 +115,8 @@ def run(
     # Warm-up (imports, caches) outside the timings.
     g0, A0, b0 = _instance(16, "random", rate, seed)
     _fast(A0, b0, g0, VARIANTS[variants[0]], max_iter=50, measure_memory=False)
+    if fast_max_rays is None:
+        fast_max_rays = direct_max_rows(1)
     rows = []
     for size in sizes:
         for strategy in strategies:
@@ -230,7 +234,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--cvxpy-max-size", type=int, default=128)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-iter", type=int, default=5000)
-    parser.add_argument("--fast-max-rays", type=int, default=DIRECT_MAX_ROWS)
+    parser.add_argument("--fast-max-rays", type=int, default=None,
+                        help="skip instances with more rays (default: as many as the "
+                             "solver factorises in the memory available)")
     parser.add_argument("--large-repeats", type=int, default=1,
                         help="repetitions above --cvxpy-max-size")
     parser.add_argument("--large-max-iter", type=int, default=1000,

@@ -6,6 +6,7 @@ import warnings
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -246,6 +247,75 @@ def test_affine_projector_with_dependent_rows_matches_dense_projection() -> None
         AffineProjector(sp.csr_array(A), b_bad)
 
 
+def test_a_factor_that_does_not_fit_the_data_is_reported() -> None:
+    # The least-norm fit of a sound factor meets b to rounding (measured here: ~1e-16);
+    # a tolerance below that makes the same check reject it, with the figures.
+    from seethrough.solvers._tv_data import AffineProjector, UnreliableFactor
+
+    rng = np.random.default_rng(0)
+    A0 = sp.random_array((60, 120), density=0.3, random_state=rng, format="csr").toarray()
+    A = np.vstack([A0, rng.standard_normal((10, 60)) @ A0])  # 10 dependent rows
+    b = A @ rng.standard_normal(120)
+    proj = AffineProjector(sp.csr_array(A), b)
+    assert proj.n_dropped == 10
+    x = proj.project(np.zeros(120), exact=True)
+    assert np.linalg.norm(A @ x - b) <= 1e-12 * np.linalg.norm(b)
+    with pytest.raises(UnreliableFactor, match="10 rays detected as dependent") as err:
+        AffineProjector(sp.csr_array(A), b, check_rtol=1e-300)
+    assert 0 < err.value.residual < 1e-12
+
+
+def test_an_unreliable_factor_gives_status_error_not_a_wrong_map(monkeypatch) -> None:
+    # Seen at 512² with coordinated rays (39,322 rays): the factor's least-norm fit missed
+    # the data by 1.3 relative; the solver must stop and say so instead of iterating.
+    import seethrough.solvers._tv_data as tv_data
+
+    def broken(self, rtol):
+        raise tv_data.UnreliableFactor(1.3, 1797)
+
+    monkeypatch.setattr(tv_data.AffineProjector, "_check_factor", broken)
+    grid, A, alpha, _ = _instance(3, 6, 6, 0.5)
+    with pytest.warns(RuntimeWarning, match="numerically unreliable .*1797 rays"):
+        out = tv(A, A @ alpha.ravel(), grid)
+    assert out.status == "error" and not out.usable
+    assert np.isnan(out.x).all() and out.info["fit_residual"] == 1.3
+
+
+@pytest.mark.parametrize("nonneg", [False, True])
+def test_non_finite_iterates_stop_with_the_feasible_point_held(monkeypatch, nonneg) -> None:
+    # ADMM's data step made to overflow from its third call: the solver must stop, warn and
+    # return the exactly feasible least-norm start (its objective recomputed), not NaN.
+    import seethrough.solvers._tv_data as tv_data
+
+    project = tv_data.AffineProjector.project
+    calls = []
+
+    def overflowing(self, q, *, exact=False):
+        out = project(self, q, exact=exact)
+        calls.append(exact)
+        return out if exact or len(calls) < 3 else np.full_like(out, np.inf)
+
+    monkeypatch.setattr(tv_data.AffineProjector, "project", overflowing)
+    grid, A, alpha, _ = _instance(5, 8, 8, 0.4)
+    b = A @ alpha.ravel()
+    with pytest.warns(ConvergenceWarning, match="non-finite residuals"):
+        out = tv(A, b, grid, nonneg=nonneg)
+    assert out.status == MAX_ITER and out.info["breakdown"] is not None
+    x = out.x.ravel()
+    assert np.isfinite(x).all()
+    assert np.linalg.norm(A @ x - b) <= 1e-9 * np.linalg.norm(b)
+    assert not nonneg or x.min() >= 0.0
+    assert out.objective == pytest.approx(_anisotropic_tv(out.x))
+    assert len(out.history) == out.n_iter
+
+
+def _anisotropic_tv(x: np.ndarray) -> float:
+    """Anisotropic periodic TV of Eq. 16, written out (independent of the solver)."""
+    dh = np.roll(x, -1, axis=1) - x
+    dv = np.roll(x, -1, axis=0) - x
+    return float(np.abs(dh).sum() + np.abs(dv).sum())
+
+
 @pytest.mark.parametrize("norm", ["anisotropic", "isotropic"])
 def test_zero_optimum_is_certified(norm) -> None:
     """Rays that all see one cell with the same value: the constant map is the optimum (TV 0).
@@ -352,6 +422,45 @@ def test_conjugate_gradient_data_step_above_the_factor_limit(monkeypatch, norm,
     with pytest.warns(RuntimeWarning, match="conjugate gradients"):
         out = tv(A, b, grid, tol=1e-7, max_iter=20000, **kwargs)
     _check_against(ref, out, A, b, kwargs=kwargs)
+
+
+def test_the_factor_limit_follows_the_memory_available(monkeypatch) -> None:
+    # m x m float64 arrays may take DIRECT_MEMORY_FRACTION of the memory available: with
+    # 8e6 / 0.6 bytes free, one array of 1,000² (8e6 bytes) fits, two fit up to 707 rows.
+    import seethrough.solvers._tv_data as tv_data
+
+    monkeypatch.setattr(tv_data, "DIRECT_MEMORY_FRACTION", 0.6)
+    monkeypatch.setattr(tv_data, "available_memory", lambda: 8e6 / 0.6)
+    assert tv_data.direct_max_rows(1) == 1000
+    assert tv_data.direct_max_rows(2) == 707  # floor(1000 / √2)
+    monkeypatch.setattr(tv_data, "available_memory", lambda: None)
+    assert tv_data.direct_max_rows(1) == 15000  # unknown memory: the fixed cap
+    monkeypatch.setattr(tv_data, "DIRECT_MAX_ROWS", 123)
+    assert tv_data.direct_max_rows(2) == 123  # a cap that is set wins
+
+
+def test_available_memory_is_read_on_this_machine() -> None:
+    import seethrough.solvers._tv_data as tv_data
+
+    free = tv_data.available_memory()
+    assert free is None or 1e6 < free < 1e15
+
+
+def test_too_little_memory_for_the_factor_warns_with_the_sizes(monkeypatch) -> None:
+    # 17 rays need 2 x 8 x 17² = 4,624 bytes for ball's two matrices; 5,000 bytes at 60 %
+    # hold 1 x 17² but not 2: equality factorises, ball falls back to CG and says why.
+    import seethrough.solvers._tv_data as tv_data
+
+    monkeypatch.setattr(tv_data, "available_memory", lambda: 5000.0)
+    grid, A, alpha, rng = _instance(11, 6, 6, 0.5)
+    A = sp.csr_array(A)[:17]
+    b = A @ alpha.ravel()
+    assert tv_data.direct_max_rows(1) >= 17 > tv_data.direct_max_rows(2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        tv(A, b, grid, max_iter=50)
+    with pytest.warns(RuntimeWarning, match=r"2 m x m Gram matrices of m = 17 rays .*GB"):
+        tv(A, b, grid, constraint="ball", eps=1e-3, max_iter=50)
 
 
 def test_nonneg_equality_returns_a_feasible_point_with_a_valid_gap_when_stopped_early() -> None:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 from collections.abc import Callable
 
 import numpy as np
@@ -29,12 +30,62 @@ from scipy.linalg import blas
 from seethrough.solvers import _lapack_pair as pair
 from seethrough.solvers._tv_kernels import ray_gram
 
-# Above this many rows the m x m Gram matrix is not factorised (its Cholesky
-# costs m³/3 flops and 8 m² bytes: 1.8 GB at the limit, and every ADMM
-# iteration streams the factor twice); conjugate gradients are used instead,
-# and they converge slowly on rays (measured at 256², m = 9,830 coordinated:
-# relative residual 1e-3 after 2,000 iterations).
-DIRECT_MAX_ROWS = 15000
+DIRECT_MAX_ROWS: int | None = None
+"""A fixed cap on the rays for which the m × m Gram matrices are factorised.
+
+``None`` (the default): as many as fit in ``DIRECT_MEMORY_FRACTION`` of the
+memory available when the solver starts (:func:`direct_max_rows`).  Above the
+cap the data steps use conjugate gradients, which converge slowly on rays
+(measured at 256², m = 9,830 coordinated: relative residual 1e-3 after 2,000
+iterations; at 128² Jacobi and per-angle block-Jacobi preconditioning left
+1e-3-1e-4 after 300), so the factor is worth its memory and its m³/3 flops
+whenever it fits (measured: 3.4-3.8 s at m = 9,830 on 2 cores)."""
+
+DIRECT_MEMORY_FRACTION = 0.6
+"""Share of the available memory that the m × m arrays of one solve may take."""
+
+_FALLBACK_MAX_ROWS = 15000  # 1.8 GB per array, where the available memory cannot be read
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to a new allocation (Linux ``MemAvailable``), or ``None``."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def direct_max_rows(arrays: int = 1) -> int:
+    """The most rays for which ``arrays`` dense m × m float64 matrices are built.
+
+    ``DIRECT_MAX_ROWS`` when it is set; otherwise the largest m with
+    ``arrays · 8 m²`` at most ``DIRECT_MEMORY_FRACTION`` of
+    :func:`available_memory` (15,000 where that cannot be read).  The equality
+    constraint holds one such matrix, ``"ball"`` / ``"penalty"`` two.
+    """
+    if DIRECT_MAX_ROWS is not None:
+        return int(DIRECT_MAX_ROWS)
+    free = available_memory()
+    if free is None:
+        return _FALLBACK_MAX_ROWS
+    return int(math.sqrt(DIRECT_MEMORY_FRACTION * free / (8.0 * arrays)))
+
+
+class UnreliableFactor(Exception):
+    """The Cholesky factor of ``A Aᵀ`` does not reproduce the data: near-dependent rays."""
+
+    def __init__(self, residual: float, n_dropped: int) -> None:
+        super().__init__(f"its least-norm fit misses the data by {residual:.2g} (relative; "
+                         f"{n_dropped} rays detected as dependent)")
+        self.residual = residual
+        self.n_dropped = n_dropped
 
 
 class InconsistentData(Exception):
@@ -175,6 +226,10 @@ class AffineProjector:
         A dependent row is consistent when its ``b`` matches the value
         predicted from the kept rows to this relative accuracy (of ``max|b|``
         and the row's own scale).
+    check_rtol : float
+        The factor is accepted when the least-norm fit ``Aᵀ(AAᵀ)⁻¹b`` meets
+        ``b`` to this relative accuracy (a sound factor: about 1e-15);
+        otherwise :class:`UnreliableFactor` is raised.
     """
 
     def __init__(
@@ -184,6 +239,7 @@ class AffineProjector:
         *,
         rank_rtol: float = 1e-10,
         consistency_rtol: float = 1e-7,
+        check_rtol: float = 1e-6,
     ) -> None:
         m = A.shape[0]
         self.m_all = m
@@ -196,7 +252,7 @@ class AffineProjector:
             raise InconsistentData(bad, float(np.abs(b[bad]).max()))
         A1 = sp.csr_array(A[nonempty])
         b1 = b[nonempty]
-        self.direct = A1.shape[0] <= DIRECT_MAX_ROWS
+        self.direct = A1.shape[0] <= direct_max_rows(1)
         if self.direct:
             K = _gram(A1)
             m1 = K.shape[0]
@@ -240,6 +296,25 @@ class AffineProjector:
             # matrix at m = 2,458).
             self.gram = GramSolver(factor, functools.partial(_normal, self.A, self.AT), slots)
         self.n_dropped = m - self.rows.size
+        if self.direct and self.b.size:
+            self._check_factor(check_rtol)
+
+    def _check_factor(self, rtol: float) -> None:
+        """Raise :class:`UnreliableFactor` when the least-norm fit misses ``b``.
+
+        Rank detection without pivoting can fail: once a nearly dependent row is
+        kept (a pivot just above the drop tolerance), its rounding errors, divided by
+        that small pivot, reach the later pivots, and exactly dependent rows can then
+        come out above the tolerance and be kept.  The factor is then garbage (seen at
+        512² with coordinated rays: 1,797 rays dropped, least-norm residual 1.3
+        relative to ‖b‖).  One solve (not counted by :class:`GramSolver`, so that runs
+        are unchanged) tells: a sound factor fits the data to rounding.
+        """
+        h = self.gram._apply(self.b)
+        fit = self.A @ (self.AT @ h)
+        res = float(np.linalg.norm(fit - self.b)) / max(float(np.linalg.norm(self.b)), 1e-300)
+        if not res <= rtol:  # also NaN
+            raise UnreliableFactor(res, self.n_dropped)
 
     def solve_gram(self, r: np.ndarray, *, x0: np.ndarray | None = None,
                    rtol: float = 1e-10, refine: bool = False) -> np.ndarray:
@@ -284,11 +359,12 @@ class GraphProjector:
     special care here.
     """
 
-    def __init__(self, A: sp.csr_array) -> None:
+    def __init__(self, A: sp.csr_array, *, direct: bool | None = None) -> None:
         self.A = A
         self.AT = sp.csr_array(A.T)
         m = A.shape[0]
-        self.direct = m <= DIRECT_MAX_ROWS
+        # The ball / penalty path holds this class's matrix and RidgeFit's.
+        self.direct = m <= direct_max_rows(2) if direct is None else bool(direct)
         if self.direct:
             K = _gram(A)
             K[np.diag_indices(m)] += 1.0
@@ -319,11 +395,12 @@ class RidgeFit:
     rounding level on the rows that matter.
     """
 
-    def __init__(self, A: sp.csr_array) -> None:
+    def __init__(self, A: sp.csr_array, *, direct: bool | None = None) -> None:
         self.A = A
         self.AT = sp.csr_array(A.T)
         m = A.shape[0]
-        self.direct = m <= DIRECT_MAX_ROWS
+        # The ball / penalty path holds this class's matrix and RidgeFit's.
+        self.direct = m <= direct_max_rows(2) if direct is None else bool(direct)
         if self.direct:
             K = _gram(A)
             ridge = 1e-10 * max(float(np.mean(np.diag(K))), 1e-300)

@@ -54,6 +54,9 @@ _FISTA_ISO_MORE = 200
 # piecewise-constant optimum that the rays pin down has far fewer regions (9-50 for the
 # benchmark maps against 614-9,830 rays), and the face's least-squares solve costs K³.
 _ISO_MAX_REGIONS = 0.25
+# The face's dense system A P has m × K entries: at most 2 GB of them (binds only above
+# 256², where m ≤ 9,830 rays give at most 0.8 GB; at 512², K ≤ 6,357 regions).
+_FACE_MAX_ENTRIES = 2.5e8
 
 
 def _edge_ends(shape: tuple[int, int], periodic: bool) -> tuple[np.ndarray, np.ndarray,
@@ -165,6 +168,8 @@ def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
         K = ids.size
         if K == 0 or K > A.shape[0]:
             return None  # more regions than rays: not a vertex, the face is not settled yet
+        if K * A.shape[0] > _FACE_MAX_ENTRIES:
+            return None
         if s.isotropic and K > _ISO_MAX_REGIONS * A.shape[0]:
             return None
         B = np.asarray((A @ P).toarray()) if sp.issparse(A @ P) else np.asarray(A @ P)

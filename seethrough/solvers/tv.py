@@ -34,15 +34,24 @@ from seethrough._validation import (
 )
 from seethrough.grid import as_grid
 from seethrough.operators import BOUNDARIES
-from seethrough.solution import INFEASIBLE, MAX_ITER, OPTIMAL, Solution, warn_not_converged
+from seethrough.solution import (
+    ERROR,
+    INFEASIBLE,
+    MAX_ITER,
+    OPTIMAL,
+    ConvergenceWarning,
+    Solution,
+    warn_not_converged,
+)
 from seethrough.solvers._blas import single_thread_blas
 from seethrough.solvers._tv_certificate import Repairer, certify, dual_value
 from seethrough.solvers._tv_data import (
-    DIRECT_MAX_ROWS,
     AffineProjector,
     GraphProjector,
     InconsistentData,
     RidgeFit,
+    UnreliableFactor,
+    direct_max_rows,
 )
 from seethrough.solvers._tv_dual import dual_field
 from seethrough.solvers._tv_kernels import (
@@ -166,9 +175,12 @@ def tv(
     Solution
         ``x`` (ny, nx) with the ``zero`` cells exactly 0; ``objective`` TV(x)
         (+ the penalty); ``status`` ``"optimal"``, ``"max_iter"`` (with a
-        :class:`~seethrough.ConvergenceWarning`) or ``"infeasible"`` (an
+        :class:`~seethrough.ConvergenceWarning`), ``"infeasible"`` (an
         inconsistent equality system: ``info["message"]`` suggests
-        ``constraint="ball"``); ``history`` one row per iteration
+        ``constraint="ball"``) or ``"error"`` with a ``RuntimeWarning`` (the
+        Cholesky factor of ``A Aᵀ`` does not reproduce the data: rays dependent
+        to within rounding, beyond what its rank detection resolves; ``x`` is
+        NaN); ``history`` one row per iteration
         (``iteration, objective, primal_residual, dual_residual, rho, gap``);
         ``info``: ``gap`` (certified relative gap), ``lower_bound``,
         ``residual`` (‖A x − b‖₂ in the units of b), ``polished``, ``y`` (data
@@ -194,10 +206,19 @@ def tv(
     cells are pinned in the data step.  ρ = σ is adapted by residual
     balancing (Boyd et al. §3.4.1) and over-relaxation 1.6 is used.  The
     shrinkage, dual updates and residuals of one iteration run as two fused
-    numba sweeps over the grid.  The m × m factor is built for up to 15,000
-    rays (1.8 GB; 256 × 256 at 15 % has 9,830 and takes 6-8 s to factor);
-    above that it is replaced by conjugate gradients, which converge too
-    slowly on rays to be useful (see ``experiments/bench_tv.py``).
+    numba sweeps over the grid.  The m × m factor is built whenever it fits
+    in 60 % of the memory available (8 m² bytes; two such matrices for
+    ``"ball"`` / ``"penalty"``; ``seethrough.solvers._tv_data.direct_max_rows``).
+    Measured on 2 cores: 256 × 256 at 15 % (9,830 rays) takes 3.4-3.8 s to
+    factor; at 362 × 362 (19,657 rays, 3.1 GB) the whole solve took 60 s with
+    coordinated and 168 s with random rays.  Above that the data step uses
+    conjugate gradients, which converge too slowly on rays to be useful, and
+    the solver warns.  The factor's rank detection (no pivoting) is checked
+    once: when its least-norm fit misses the data, the status is ``"error"``
+    instead of iterations on a wrong projection (seen at 512 × 512 with
+    39,322 coordinated rays: 1,797 rays dropped as dependent, the fit off by
+    1.3 relative to ‖b‖).  Iterates that overflow stop the run with the best
+    feasible point held.
 
     With ``nonneg`` the problem without ``f ≥ 0`` is solved first (a
     quarter of ``max_iter``): when its certified optimum is non-negative it
@@ -260,12 +281,25 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
         return Solution(x=np.full(grid.shape, np.nan), objective=math.nan, status=INFEASIBLE,
                         n_iter=0, solve_time=time.perf_counter() - t_start, solver=SOLVER_NAME,
                         info={"message": msg, "inconsistent_rows": err.rows})
+    except UnreliableFactor as err:
+        msg = (f"{SOLVER_NAME}: the Cholesky factor of A Aᵀ is numerically unreliable ({err}): "
+               "rays that are dependent to within rounding; use constraint='ball' with a "
+               "small eps (its Gram matrix I + A Aᵀ is well conditioned), or fewer rays")
+        warnings.warn(msg, RuntimeWarning, stacklevel=3)
+        return Solution(x=np.full(grid.shape, np.nan), objective=math.nan, status=ERROR,
+                        n_iter=0, solve_time=time.perf_counter() - t_start, solver=SOLVER_NAME,
+                        info={"message": msg, "fit_residual": err.residual,
+                              "dropped_rows": err.n_dropped})
     if not solver.proj.direct:
+        arrays = 1 if constraint == "equality" else 2
+        m = solver.A_u.shape[0]
         warnings.warn(
-            f"{SOLVER_NAME}: m = {A.shape[0]} rays exceed the {DIRECT_MAX_ROWS} for which the "
-            "m x m factor is built; the data step uses conjugate gradients, which converge "
-            "slowly on rays (minutes per iteration on 512 x 512)", RuntimeWarning,
-            stacklevel=3)
+            f"{SOLVER_NAME}: the {arrays} m x m Gram matri{'x' if arrays == 1 else 'ces'} of "
+            f"m = {m} rays ({arrays * 8e-9 * m * m:.1f} GB) exceed the cap of "
+            f"{direct_max_rows(arrays)} rays (the memory available, see "
+            "seethrough.solvers._tv_data.direct_max_rows); the data step uses conjugate "
+            "gradients, which converge slowly on rays (minutes per iteration on 512 x 512): "
+            "use a coarser grid or fewer rays", RuntimeWarning, stacklevel=3)
     result = None
     if nonneg and max_iter > 0:
         # Solve the relaxation without f >= 0 first: when its certified optimum is
@@ -282,7 +316,20 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
         top = float(np.abs(x_r).max(initial=0.0))
         solver.nonneg = True
         solver._x_ls = None
-        if relaxed["converged"] and x_r.min(initial=0.0) >= -1e-9 * max(top, 1e-300):
+        if relaxed["info"]["breakdown"] is not None:
+            # The relaxation's point need not be >= 0: the nearest feasible one, if any.
+            x_c = solver.primal_candidate(np.maximum(x_r, 0.0)) if np.isfinite(x_r).all() \
+                else x_r
+            feasible = np.isfinite(x_c).all() and solver.feasible(x_c)
+            relaxed["x"] = x_c if feasible else np.full(grid.shape, np.nan)
+            relaxed["objective"] = solver.objective(x_c) if feasible else math.nan
+            # The relaxation's lower bound is one for the problem with f >= 0 as well.
+            lb = relaxed["info"]["lower_bound"]
+            gap = (max(relaxed["objective"] - lb, 0.0) / solver.gap_scale(relaxed["objective"])
+                   if feasible and math.isfinite(lb) else math.inf)
+            relaxed["gap"] = relaxed["info"]["gap"] = gap
+            result = relaxed
+        elif relaxed["converged"] and x_r.min(initial=0.0) >= -1e-9 * max(top, 1e-300):
             x_r = np.maximum(x_r, 0.0)
             relaxed["x"] = x_r
             relaxed["objective"] = solver.objective(x_r)
@@ -292,8 +339,22 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
             result = _nonneg_stages(solver, relaxed, max_iter=max_iter, callback=callback)
     if result is None:
         result = solver.run(x0=x0, max_iter=max_iter, callback=callback)
+    broke = result["info"]["breakdown"]
+    if broke is not None and not np.isfinite(result["x"]).all():
+        msg = (f"{SOLVER_NAME}: the iterates overflowed (non-finite residuals at iteration "
+               f"{broke}) before any feasible point was found; check the scale of A and b")
+        warnings.warn(msg, RuntimeWarning, stacklevel=3)
+        return Solution(x=np.full(grid.shape, np.nan), objective=math.nan, status=ERROR,
+                        n_iter=result["n_iter"], solve_time=time.perf_counter() - t_start,
+                        solver=SOLVER_NAME, history=result["history"],
+                        info={**result["info"], "message": msg})
     status = OPTIMAL if result["converged"] else MAX_ITER
-    if not result["converged"]:
+    if broke is not None:
+        warnings.warn(f"{SOLVER_NAME} stopped at iteration {broke}: non-finite residuals "
+                      "(overflow); the best feasible point found so far is returned "
+                      f"(status='max_iter', certified relative gap {result['gap']:.3g})",
+                      ConvergenceWarning, stacklevel=3)
+    elif not result["converged"]:
         warn_not_converged(SOLVER_NAME, result["n_iter"],
                            f"certified relative gap {result['gap']:.3g} > tol={tol:g}",
                            stacklevel=4)  # tv -> _tv -> here
@@ -355,8 +416,10 @@ class _ADMM:
             self.fit = self.proj
             self.A_eff, self.b_eff = self.proj.A, self.proj.b
         else:
-            self.proj = GraphProjector(self.A_u)
-            self.fit = RidgeFit(self.A_u)
+            # Decided once: the first m × m array lowers the memory the second would see.
+            direct = self.A_u.shape[0] <= direct_max_rows(2)
+            self.proj = GraphProjector(self.A_u, direct=direct)
+            self.fit = RidgeFit(self.A_u, direct=direct)
             self.A_eff, self.b_eff = self.A_u, self.b
             self._x_ls: np.ndarray | None = None
         self._x_ls = None
@@ -597,6 +660,7 @@ class _ADMM:
         # Absolute floor of the relative gap (see the stopping rule of tv).
         self._gap_floor = 1e-9 * best["obj"] if math.isfinite(best["obj"]) else 0.0
         converged = False
+        breakdown = None  # the iteration whose residuals came out non-finite
         it = 0
         if x0 is not None:
             # A warm start at the optimum is certified before any iteration.
@@ -655,6 +719,12 @@ class _ADMM:
                 r_pri2 += float(np.sum((s - t) ** 2))
                 r_dual2 += float(np.sum((sigma * (t - t_old)) ** 2))
             r_pri, r_dual = math.sqrt(r_pri2), math.sqrt(r_dual2)
+            if not math.isfinite(r_pri + r_dual):
+                # Overflow or NaN in the iterates: stop with the best point held (a
+                # certified one, or none), never with a non-finite map.
+                breakdown = it
+                it -= 1  # this iteration's state is lost
+                break
             hist["iteration"].append(it)
             hist["objective"].append(tv_g + self.data_term(f.ravel()[keep]))
             hist["primal_residual"].append(r_pri)
@@ -716,6 +786,7 @@ class _ADMM:
             "y": None if best["y"] is None else self._y_original(best["y"]),
             "dropped_rows": int(getattr(self.proj, "n_dropped", 0)),
             "rho": rho,
+            "breakdown": breakdown,
         }
         history = pd.DataFrame(hist)
         return {"x": x, "objective": objective, "n_iter": it, "converged": converged,
