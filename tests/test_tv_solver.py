@@ -267,18 +267,63 @@ def test_a_factor_that_does_not_fit_the_data_is_reported() -> None:
 
 def test_an_unreliable_factor_gives_status_error_not_a_wrong_map(monkeypatch) -> None:
     # Seen at 512² with coordinated rays (39,322 rays): the factor's least-norm fit missed
-    # the data by 1.3 relative; the solver must stop and say so instead of iterating.
+    # the data by 1.3 relative.  Should the pivoted factor miss it as well, the solver must
+    # stop and say so instead of iterating on a wrong projection.
     import seethrough.solvers._tv_data as tv_data
 
-    def broken(self, rtol):
-        raise tv_data.UnreliableFactor(1.3, 1797)
-
-    monkeypatch.setattr(tv_data.AffineProjector, "_check_factor", broken)
+    monkeypatch.setattr(tv_data.AffineProjector, "_fit_residual", lambda self: 1.3)
     grid, A, alpha, _ = _instance(3, 6, 6, 0.5)
-    with pytest.warns(RuntimeWarning, match="numerically unreliable .*1797 rays"):
+    with pytest.warns(RuntimeWarning, match="numerically unreliable .*misses the data by 1.3"):
         out = tv(A, A @ alpha.ravel(), grid)
     assert out.status == "error" and not out.usable
     assert np.isnan(out.x).all() and out.info["fit_residual"] == 1.3
+
+
+def test_pivoted_factor_projects_like_the_dense_pseudo_inverse() -> None:
+    # The fallback factor (diagonal pivoting, kept block moved to the front of the memory)
+    # against lstsq, with duplicate, scaled and combined rows and an empty one.
+    from seethrough.solvers._tv_data import AffineProjector, InconsistentData, _factorise
+
+    rng = np.random.default_rng(31)
+    n = 60
+    A0 = sp.random_array((25, n), density=0.2, random_state=rng, format="csr").toarray()
+    A = np.vstack([A0, A0[3], 2.5 * A0[7], A0[1] - 0.5 * A0[2] + A0[9], np.zeros(n)])
+    b = A @ rng.standard_normal(n)
+    A1, b1 = sp.csr_array(A[:-1]), b[:-1]
+    keep, U, slots = _factorise(A1, b1, np.arange(28), 1e-10, 1e-7, 1.0, pivoted=True)
+    assert keep.size == 25 and slots is None and U.shape == (25, 25) and U.flags.f_contiguous
+    K = (A1[keep] @ A1[keep].T).toarray()
+    np.testing.assert_allclose(np.triu(U).T @ np.triu(U), K, rtol=0, atol=1e-12 * np.abs(K).max())
+    proj = AffineProjector(sp.csr_array(A), b)
+    proj._adopt(A1, b1, np.arange(28), keep, U, slots)
+    q = rng.standard_normal(n)
+    ref = q - np.linalg.lstsq(A, A @ q - b, rcond=None)[0]
+    np.testing.assert_allclose(proj.project(q), ref, rtol=0, atol=1e-10)
+    b_bad = b1.copy()
+    b_bad[-1] += 1e-3  # the combination row disagrees with its parts
+    with pytest.raises(InconsistentData):
+        _factorise(A1, b_bad, np.arange(28), 1e-10, 1e-7, 1.0, pivoted=True)
+
+
+def test_failed_rank_detection_falls_back_to_the_pivoted_factor(monkeypatch) -> None:
+    # The first factor's check made to fail: the solver refactors with pivoting and still
+    # reaches the cvxpy optimum.
+    import seethrough.solvers._tv_data as tv_data
+
+    fit = tv_data.AffineProjector._fit_residual
+    seen = []
+
+    def first_fails(self):
+        seen.append(self.pivoted)
+        return 1.0 if not self.pivoted else fit(self)
+
+    monkeypatch.setattr(tv_data.AffineProjector, "_fit_residual", first_fails)
+    grid, A, alpha, _ = _instance(7, 8, 8, 0.4)
+    b = A @ alpha.ravel()
+    ref = formulations.tv(A, b, grid)
+    out = tv(A, b, grid, tol=1e-7)
+    assert seen == [False, True]
+    _check_against(ref, out, A, b, kwargs={})
 
 
 @pytest.mark.parametrize("nonneg", [False, True])

@@ -212,6 +212,73 @@ class GramSolver:
         return h
 
 
+def _factorise(A1: sp.csr_array, b1: np.ndarray, nonempty: np.ndarray, rank_rtol: float,
+               consistency_rtol: float, scale_b: float, *, pivoted: bool
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Cholesky factor of ``A1 A1ᵀ`` with the dependent rows found and checked.
+
+    Returns ``(keep, U, slots)``: the kept rows (indices into ``A1``, in the
+    order of ``U``), the upper factor (Fortran order, in the memory of the Gram
+    matrix) and the slots of the kept rows in ``U`` (``None``: all of them).
+    Raises :class:`InconsistentData` when a dependent row's ``b`` disagrees
+    with the value its combination of kept rows predicts.
+
+    Without pivoting, rows whose pivot is ≤ tol (numerically dependent on the
+    rows before them) are dropped as the factorisation goes and become unit
+    rows and columns of U (``pair.cholesky_dropping``), so that solves with
+    vectors that are 0 there give the kept rows' solves.  With ``pivoted``,
+    LAPACK's ``dpstrf`` (diagonal pivoting: Higham, "Accuracy and Stability
+    of Numerical Algorithms", §10.3) takes the largest remaining pivot at each
+    step and stops when it is ≤ tol; the kept block is then moved to the front
+    of the array's memory.
+    """
+    K = _gram(A1)
+    m1 = K.shape[0]
+    tol = rank_rtol * float(np.max(np.diag(K), initial=1.0))
+    # K (C order) holds A Aᵀ in its lower triangle: its transpose is Fortran-ordered
+    # with the upper triangle, so it is factored in place (no m × m copy; the factor
+    # is the only m × m array kept).
+    U = K.T
+    del K
+    if m1 == 0:
+        return np.zeros(0, dtype=np.int64), U, None
+    coef = None
+    if not pivoted:
+        dep = pair.cholesky_dropping(U, tol)
+        keep = np.setdiff1d(np.arange(m1), dep)
+        if dep.size:
+            # Coefficients of the dependent rows on the kept ones: K_kk⁻¹ K_kd, with
+            # K_kd = A_keep A_depᵀ recomputed from the rays (the factor overwrote K).
+            k1d = np.zeros((m1, dep.size))
+            k1d[keep] = (A1[keep] @ A1[dep].T).toarray()
+            coef = sla.lapack.dpotrs(U, k1d, lower=0)[0][keep]
+        slots = keep if dep.size else None
+    else:
+        c, piv, rank, info = sla.lapack.dpstrf(U, tol=tol, lower=0, overwrite_a=1)
+        if info < 0 or not np.shares_memory(c, U):
+            msg = f"dpstrf failed (info {info})"
+            raise np.linalg.LinAlgError(msg)
+        order = piv[:m1].astype(np.int64) - 1
+        keep, dep = order[:rank], order[rank:]
+        if dep.size:
+            # Pᵀ K P = [U11 U12]ᵀ[U11 U12] on the kept rows: K_kk⁻¹ K_kd = U11⁻¹ U12.
+            coef = sla.solve_triangular(U[:rank, :rank], U[:rank, rank:], lower=False)
+        # The kept block to the front of the memory, column by column (the r² entries
+        # written never reach column `rank` of the source, which starts at r·m).
+        flat = U.reshape(-1, order="F")
+        for j in range(1, rank):
+            flat[j * rank:(j + 1) * rank] = flat[j * m1:j * m1 + rank].copy()
+        U = flat[:rank * rank].reshape((rank, rank), order="F")
+        slots = None
+    if dep.size:
+        pred = coef.T @ b1[keep]
+        tol_b = consistency_rtol * scale_b * (1.0 + np.abs(coef).sum(axis=0))
+        mism = np.abs(pred - b1[dep])
+        if np.any(mism > tol_b):
+            raise InconsistentData(nonempty[dep[mism > tol_b]], float(mism.max()))
+    return keep, U, slots
+
+
 class AffineProjector:
     """Projection onto ``{v : A v = b}`` and the least-squares multiplier.
 
@@ -253,68 +320,58 @@ class AffineProjector:
         A1 = sp.csr_array(A[nonempty])
         b1 = b[nonempty]
         self.direct = A1.shape[0] <= direct_max_rows(1)
-        if self.direct:
-            K = _gram(A1)
-            m1 = K.shape[0]
-            tol = rank_rtol * float(np.max(np.diag(K), initial=1.0))
-            # K (C order) holds A Aᵀ in its lower triangle: its transpose is Fortran-
-            # ordered with the upper triangle, so it is factored in place (no m × m
-            # copy; the factor is the only m × m array kept).  Rows whose pivot is
-            # ≤ tol (numerically dependent on the rows before them) are dropped and
-            # become unit rows and columns of U (see pair.cholesky_dropping), so that
-            # solves with vectors that are 0 there give the kept rows' solves.
-            U = K.T
-            dep = pair.cholesky_dropping(U, tol) if m1 else np.zeros(0, dtype=np.int64)
-            keep = np.setdiff1d(np.arange(m1), dep)
-            if dep.size:
-                # Coefficients of the dependent rows on the kept ones: K_kk⁻¹ K_kd, with
-                # K_kd = A_keep A_depᵀ recomputed from the rays (the factor overwrote K).
-                k1d = np.zeros((m1, dep.size))
-                k1d[keep] = (A1[keep] @ A1[dep].T).toarray()
-                coef = sla.lapack.dpotrs(U, k1d, lower=0)[0][keep]
-                pred = coef.T @ b1[keep]
-                tol_b = consistency_rtol * scale_b * (1.0 + np.abs(coef).sum(axis=0))
-                mism = np.abs(pred - b1[dep])
-                if np.any(mism > tol_b):
-                    rows = nonempty[dep[mism > tol_b]]
-                    raise InconsistentData(rows, float(mism.max()))
-            self.rows = nonempty[keep]
-            self.A = sp.csr_array(A1[keep])
-            self.b = b1[keep]
-            factor, slots = U, (keep if dep.size else None)
-        else:
+        self.pivoted = False
+        if not self.direct:
             self.rows = nonempty
             self.A = A1
             self.b = b1
             self.gram = None
             self._c = np.zeros(self.A.shape[0])
-        self.AT = sp.csr_array(self.A.T)
-        if self.direct:
-            # The product is bound to the arrays, not to self: no reference cycle, so the
-            # m × m array is freed as soon as the projector is (not at the next garbage
-            # collection: a fresh one costs page faults, 24 → 103 ms for the next Gram
-            # matrix at m = 2,458).
-            self.gram = GramSolver(factor, functools.partial(_normal, self.A, self.AT), slots)
+            self.AT = sp.csr_array(self.A.T)
+        else:
+            checks = (rank_rtol, consistency_rtol, scale_b)
+            keep, factor, slots = _factorise(A1, b1, nonempty, *checks, pivoted=False)
+            self._adopt(A1, b1, nonempty, keep, factor, slots)
+            res = self._fit_residual()
+            if not res <= check_rtol:  # also NaN
+                # Rank detection without pivoting failed (see _fit_residual): again with
+                # diagonal pivoting, which takes the nearly dependent rows last.
+                self.gram = factor = None
+                keep, factor, slots = _factorise(A1, b1, nonempty, *checks, pivoted=True)
+                self._adopt(A1, b1, nonempty, keep, factor, slots)
+                self.pivoted = True
+                res = self._fit_residual()
+                if not res <= check_rtol:
+                    raise UnreliableFactor(res, m - self.rows.size)
         self.n_dropped = m - self.rows.size
-        if self.direct and self.b.size:
-            self._check_factor(check_rtol)
 
-    def _check_factor(self, rtol: float) -> None:
-        """Raise :class:`UnreliableFactor` when the least-norm fit misses ``b``.
+    def _adopt(self, A1, b1, nonempty, keep, factor, slots) -> None:
+        self.rows = nonempty[keep]
+        self.A = sp.csr_array(A1[keep])
+        self.b = b1[keep]
+        self.AT = sp.csr_array(self.A.T)
+        # The product is bound to the arrays, not to self: no reference cycle, so the
+        # m × m array is freed as soon as the projector is (not at the next garbage
+        # collection: a fresh one costs page faults, 24 → 103 ms for the next Gram
+        # matrix at m = 2,458).
+        self.gram = GramSolver(factor, functools.partial(_normal, self.A, self.AT), slots)
+
+    def _fit_residual(self) -> float:
+        """‖A Aᵀ(AAᵀ)⁻¹b − b‖ / ‖b‖ of the factor: rounding level when it is sound.
 
         Rank detection without pivoting can fail: once a nearly dependent row is
         kept (a pivot just above the drop tolerance), its rounding errors, divided by
         that small pivot, reach the later pivots, and exactly dependent rows can then
         come out above the tolerance and be kept.  The factor is then garbage (seen at
         512² with coordinated rays: 1,797 rays dropped, least-norm residual 1.3
-        relative to ‖b‖).  One solve (not counted by :class:`GramSolver`, so that runs
-        are unchanged) tells: a sound factor fits the data to rounding.
+        relative to ‖b‖).  One solve, not counted by :class:`GramSolver` (so that
+        runs are unchanged), tells.
         """
+        if self.b.size == 0:
+            return 0.0
         h = self.gram._apply(self.b)
         fit = self.A @ (self.AT @ h)
-        res = float(np.linalg.norm(fit - self.b)) / max(float(np.linalg.norm(self.b)), 1e-300)
-        if not res <= rtol:  # also NaN
-            raise UnreliableFactor(res, self.n_dropped)
+        return float(np.linalg.norm(fit - self.b)) / max(float(np.linalg.norm(self.b)), 1e-300)
 
     def solve_gram(self, r: np.ndarray, *, x0: np.ndarray | None = None,
                    rtol: float = 1e-10, refine: bool = False) -> np.ndarray:

@@ -179,12 +179,14 @@ def tv(
         inconsistent equality system: ``info["message"]`` suggests
         ``constraint="ball"``) or ``"error"`` with a ``RuntimeWarning`` (the
         Cholesky factor of ``A Aᵀ`` does not reproduce the data: rays dependent
-        to within rounding, beyond what its rank detection resolves; ``x`` is
+        to within rounding, beyond what its rank detection resolves; or
+        iterates that overflowed before any feasible point was held; ``x`` is
         NaN); ``history`` one row per iteration
         (``iteration, objective, primal_residual, dual_residual, rho, gap``);
         ``info``: ``gap`` (certified relative gap), ``lower_bound``,
         ``residual`` (‖A x − b‖₂ in the units of b), ``polished``, ``y`` (data
-        multiplier), ``dropped_rows``.
+        multiplier), ``dropped_rows``, ``pivoted_factor`` (the factor of
+        ``A Aᵀ`` was redone with pivoting, see Notes).
 
     Notes
     -----
@@ -214,11 +216,12 @@ def tv(
     coordinated and 168 s with random rays.  Above that the data step uses
     conjugate gradients, which converge too slowly on rays to be useful, and
     the solver warns.  The factor's rank detection (no pivoting) is checked
-    once: when its least-norm fit misses the data, the status is ``"error"``
-    instead of iterations on a wrong projection (seen at 512 × 512 with
+    once: when its least-norm fit misses the data (seen at 512 × 512 with
     39,322 coordinated rays: 1,797 rays dropped as dependent, the fit off by
-    1.3 relative to ‖b‖).  Iterates that overflow stop the run with the best
-    feasible point held.
+    1.3 relative to ‖b‖) the factor is redone with diagonal pivoting
+    (LAPACK ``dpstrf``, one thread), and if that fit misses too the status is
+    ``"error"`` instead of iterations on a wrong projection.  Iterates that
+    overflow stop the run with the best feasible point held.
 
     With ``nonneg`` the problem without ``f ≥ 0`` is solved first (a
     quarter of ``max_iter``): when its certified optimum is non-negative it
@@ -785,6 +788,7 @@ class _ADMM:
             "polished": best["polished"],
             "y": None if best["y"] is None else self._y_original(best["y"]),
             "dropped_rows": int(getattr(self.proj, "n_dropped", 0)),
+            "pivoted_factor": bool(getattr(self.proj, "pivoted", False)),
             "rho": rho,
             "breakdown": breakdown,
         }
