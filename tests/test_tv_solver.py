@@ -305,6 +305,33 @@ def test_pivoted_factor_projects_like_the_dense_pseudo_inverse() -> None:
         _factorise(A1, b_bad, np.arange(28), 1e-10, 1e-7, 1.0, pivoted=True)
 
 
+def test_the_pivoted_fallback_holds_one_m_by_m_matrix_at_a_time(monkeypatch) -> None:
+    # The first factor is freed before the second Gram matrix is made, and the kept block
+    # goes to LAPACK without a copy (a strided view was copied: 2 x 12.4 GB at 512², the
+    # process was killed for memory).  Peak traced memory against 8 m² bytes.
+    import tracemalloc
+
+    import seethrough.solvers._tv_data as tv_data
+    from seethrough.rays import ray_matrix
+    from seethrough.sampling import sample
+
+    fit = tv_data.AffineProjector._fit_residual
+    monkeypatch.setattr(tv_data.AffineProjector, "_fit_residual",
+                        lambda self: 1.0 if not self.pivoted else fit(self))
+    grid = Grid((48, 48))
+    A = sp.csr_array(ray_matrix(grid, *sample(grid, "coordinated", rate=50.0)))
+    b = A @ np.ones(grid.n)
+    matrix = 8.0 * A.shape[0] ** 2
+    tracemalloc.start()
+    try:
+        proj = tv_data.AffineProjector(A, b)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert proj.pivoted and fit(proj) < 1e-12
+    assert peak < 1.5 * matrix, (peak / matrix, A.shape)
+
+
 def test_failed_rank_detection_falls_back_to_the_pivoted_factor(monkeypatch) -> None:
     # The first factor's check made to fail: the solver refactors with pivoting and still
     # reaches the cvxpy optimum.

@@ -260,15 +260,20 @@ def _factorise(A1: sp.csr_array, b1: np.ndarray, nonempty: np.ndarray, rank_rtol
             raise np.linalg.LinAlgError(msg)
         order = piv[:m1].astype(np.int64) - 1
         keep, dep = order[:rank], order[rank:]
-        if dep.size:
-            # Pᵀ K P = [U11 U12]ᵀ[U11 U12] on the kept rows: K_kk⁻¹ K_kd = U11⁻¹ U12.
-            coef = sla.solve_triangular(U[:rank, :rank], U[:rank, rank:], lower=False)
-        # The kept block to the front of the memory, column by column (the r² entries
-        # written never reach column `rank` of the source, which starts at r·m).
+        # The kept block U11 to the front of the memory, column by column, so that LAPACK
+        # takes it without a copy (a strided r × r view would be copied: 12 GB at 512²).
+        # The r² entries written never reach column `rank`, which starts at r·m: U12
+        # stays where it is.
         flat = U.reshape(-1, order="F")
         for j in range(1, rank):
             flat[j * rank:(j + 1) * rank] = flat[j * m1:j * m1 + rank].copy()
-        U = flat[:rank * rank].reshape((rank, rank), order="F")
+        U11 = flat[:rank * rank].reshape((rank, rank), order="F")
+        if dep.size:
+            # Pᵀ K P = [U11 U12]ᵀ[U11 U12] on the kept rows: K_kk⁻¹ K_kd = U11⁻¹ U12.
+            u12 = np.asfortranarray(U[:rank, rank:])
+            coef = sla.solve_triangular(U11, u12, lower=False, overwrite_b=True,
+                                        check_finite=False)
+        U = U11
         slots = None
     if dep.size:
         pred = coef.T @ b1[keep]
