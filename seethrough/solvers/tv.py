@@ -212,8 +212,9 @@ def tv(
     in 60 % of the memory available (8 m² bytes; two such matrices for
     ``"ball"`` / ``"penalty"``; ``seethrough.solvers._tv_data.direct_max_rows``).
     Measured on 2 cores: 256 × 256 at 15 % (9,830 rays) takes 3.4-3.8 s to
-    factor; at 362 × 362 (19,657 rays, 3.1 GB) the whole solve took 60 s with
-    coordinated and 168 s with random rays.  Above that the data step uses
+    factor; at 362 × 362 (19,657 rays, 3.1 GB) the whole anisotropic solve
+    took 65 s with coordinated and 165 s with random rays, at 512 × 512
+    (39,322 rays, 12.4 GB) 12.5 and 19 min.  Above that the data step uses
     conjugate gradients, which converge too slowly on rays to be useful, and
     the solver warns.  The factor's rank detection (no pivoting) is checked
     once: when its least-norm fit misses the data (seen at 512 × 512 with
