@@ -381,6 +381,30 @@ def test_non_finite_iterates_stop_with_the_feasible_point_held(monkeypatch, nonn
     assert len(out.history) == out.n_iter
 
 
+@pytest.mark.parametrize("nonneg", [False, True])
+def test_non_finite_iterates_without_a_feasible_point_give_status_error(monkeypatch,
+                                                                        nonneg) -> None:
+    # No point held is feasible (feasible() made to refuse all) when the data step
+    # overflows: the answer is status "error" with NaN, not a map made from the overflow.
+    import importlib
+
+    import seethrough.solvers._tv_data as tv_data
+
+    tv_module = importlib.import_module("seethrough.solvers.tv")  # the name is the function
+    project = tv_data.AffineProjector.project
+
+    def overflowing(self, q, *, exact=False):
+        out = project(self, q, exact=exact)
+        return out if exact else np.full_like(out, np.inf)
+
+    monkeypatch.setattr(tv_data.AffineProjector, "project", overflowing)
+    monkeypatch.setattr(tv_module._ADMM, "feasible", lambda self, x: False)
+    grid, A, alpha, _ = _instance(5, 8, 8, 0.4)
+    with pytest.warns(RuntimeWarning, match="overflowed .*iteration 1"):
+        out = tv(A, A @ alpha.ravel(), grid, nonneg=nonneg)
+    assert out.status == "error" and np.isnan(out.x).all() and out.info["breakdown"] == 1
+
+
 def _anisotropic_tv(x: np.ndarray) -> float:
     """Anisotropic periodic TV of Eq. 16, written out (independent of the solver)."""
     dh = np.roll(x, -1, axis=1) - x

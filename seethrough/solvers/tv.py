@@ -779,7 +779,8 @@ class _ADMM:
                     c = 2 * sigma if has_p else sigma
         x = best["x"]
         if not math.isfinite(best["obj"]):
-            x = self.primal_candidate(v)
+            # After a breakdown v is not finite: no candidate can be made from it.
+            x = self.primal_candidate(v) if breakdown is None else np.full(self.shape, np.nan)
         objective = self.objective(x)
         x_u = x.ravel()[keep]
         info = {
