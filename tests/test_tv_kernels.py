@@ -13,7 +13,13 @@ from seethrough.sampling import sample
 from seethrough.solvers import _lapack_pair as pair
 from seethrough.solvers._blas import _handles, single_thread_blas
 from seethrough.solvers._tv_data import GramSolver
-from seethrough.solvers._tv_kernels import fused_v_step, fused_w_step, ray_gram
+from seethrough.solvers._tv_kernels import (
+    adjoint_into,
+    dual_field_step,
+    fused_v_step,
+    fused_w_step,
+    ray_gram,
+)
 
 SHAPES = [(1, 1), (1, 5), (2, 2), (3, 1), (2, 3), (7, 9), (16, 12)]
 
@@ -81,6 +87,43 @@ def test_fused_sweeps_match_dense_admm_updates(shape, periodic, iso) -> None:
     np.testing.assert_allclose(RHS.ravel(), rhs, atol=1e-12)
     np.testing.assert_allclose([s_fv, s_d], [np.sum((f - v_new) ** 2), dual @ dual],
                                rtol=1e-12)
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+@pytest.mark.parametrize("periodic", [True, False])
+@pytest.mark.parametrize("iso", [True, False])
+def test_dual_field_sweeps_match_the_dense_projected_step(shape, periodic, iso) -> None:
+    rng = np.random.default_rng(7 * sum(shape) + 2 * periodic + iso)
+    ny, nx = shape
+    D = _dense_d(shape, periodic)
+    zk, z = (2.0 * rng.standard_normal((2, ny, nx)) for _ in range(2))
+    div = np.full(shape, np.nan)
+    adjoint_into(zk, periodic, div)
+    np.testing.assert_allclose(div.ravel(), D.T @ zk.ravel(), atol=1e-13)
+
+    r = rng.standard_normal(shape)
+    step, beta = 0.125, 0.6
+    c = zk - step * (D @ r.ravel()).reshape(2, ny, nx)
+    if iso:
+        free_cell = rng.random(shape) < 0.6
+        free = np.stack([free_cell, free_cell])
+        fixed = rng.standard_normal((2, ny, nx))
+        proj = c.copy()
+        for i in range(ny):
+            for j in range(nx):
+                n = np.linalg.norm(c[:, i, j])
+                if n > 1:
+                    proj[:, i, j] = c[:, i, j] / n
+    else:
+        free = rng.random((2, ny, nx)) < 0.6
+        fixed = np.sign(rng.standard_normal((2, ny, nx)))
+        proj = np.minimum(np.maximum(c, -1.0), 1.0)
+    z_new = np.where(free, proj, fixed)
+    zk_new = z_new + beta * (z_new - z)
+    ZK, Z = zk.copy(), z.copy()
+    dual_field_step(ZK, Z, r, free, fixed, step, beta, periodic, iso)
+    np.testing.assert_allclose(Z, z_new, atol=1e-13)
+    np.testing.assert_allclose(ZK, zk_new, atol=1e-13)
 
 
 @pytest.mark.parametrize("parallel", [False, True])
@@ -166,3 +209,23 @@ def test_gram_solver_with_dropped_slots_matches_the_kept_block() -> None:
         gs.solve(r)
     assert gs.explicit
     np.testing.assert_allclose(gs.solve(r, refine=True), ref, rtol=1e-10)
+
+
+def test_gram_solver_switches_early_when_enough_solves_are_announced() -> None:
+    rng = np.random.default_rng(2)
+    n = 200
+    B = rng.standard_normal((n, n + 20))
+    M = B @ B.T
+    r = rng.standard_normal(n)
+    ref = np.linalg.solve(M, r)
+    gs = _gram_solver(M, lambda h: M @ h)
+    gs.expect(gs.switch_at - 1)  # the count would not reach the switch: keep the factor
+    assert not gs.explicit
+    gs.solve(r)
+    gs.expect(gs.switch_at)  # it would: the explicit inverse now, before those solves
+    assert gs.explicit and gs.calls == 1
+    np.testing.assert_allclose(gs.solve(r, refine=True), ref, rtol=1e-10)
+    kept = _gram_solver(M, lambda h: M @ h)
+    kept.switch_at = float("inf")  # switch=False (the ridge fit): announcements change nothing
+    kept.expect(10**6)
+    assert not kept.explicit

@@ -200,13 +200,28 @@ class GramSolver:
             h = _cho_solve_upper(M, h, overwrite=True)
         return h if slots is None else h[slots]
 
+    def expect(self, n_solves: int) -> None:
+        """Announce ``n_solves`` solves to come: the explicit inverse is made now when
+        the count would pass the switch before they are done.
+
+        The solves between now and the switch then run at the product's speed
+        (measured at 128² coordinated rays, isotropic: the face dual's 80 FISTA
+        steps made the switch at their 40th solve; switching first took the whole
+        solve from 0.80-0.87 s to 0.62-0.72 s).  Still a function of the counts only.
+        """
+        if not self.explicit and self.calls + n_solves > self.switch_at:
+            self._switch()
+
+    def _switch(self) -> None:
+        pair.inverse_upper(self.M)
+        pair.lauum_upper(self.M)
+        self.explicit = True
+
     def solve(self, r: np.ndarray, *, refine: bool = False) -> np.ndarray:
         """M⁻¹ r (on the kept rows when some were dropped)."""
         self.calls += 1
         if not self.explicit and self.calls > self.switch_at:
-            pair.inverse_upper(self.M)
-            pair.lauum_upper(self.M)
-            self.explicit = True
+            self._switch()
         h = self._apply(r)
         if refine and self.explicit and r.size:
             e = r - self.matvec(h)
@@ -417,6 +432,11 @@ class AffineProjector:
     def multiplier(self, g: np.ndarray) -> np.ndarray:
         """``argmin_y ‖Aᵀy − g‖`` (the data multiplier that best explains ``g``)."""
         return self.solve_gram(self.A @ g)
+
+    def expect_solves(self, n_solves: int) -> None:
+        """``n_solves`` Gram solves are coming (see :meth:`GramSolver.expect`)."""
+        if self.gram is not None:
+            self.gram.expect(n_solves)
 
     def expand(self, y: np.ndarray) -> np.ndarray:
         """A multiplier on the kept rows as one on all rows (0 on dropped rows)."""

@@ -18,11 +18,12 @@ bound, never its validity.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
-from seethrough.solvers._tv_kernels import grad, grad_adjoint
+from seethrough.solvers._tv_kernels import adjoint_into, dual_field_step, grad, grad_adjoint
 
 
 def dual_field(s: Any, x: np.ndarray, *, n_iter: int = 200, refit_every: int = 1,
@@ -75,6 +76,8 @@ def dual_field(s: Any, x: np.ndarray, *, n_iter: int = 200, refit_every: int = 1
             zp = np.clip(z, -1.0, 1.0)
         return np.where(free, zp, fixed_z)
 
+    if y_fixed is None:
+        s.fit.expect_solves(n_iter // refit_every + 2)
     z = fixed_z.copy() if z0 is None else project(z0)
     zk, t = z.copy(), 1.0
     step = 1.0 / 8.0  # 1 / ‖D‖² for the 2-D forward differences
@@ -82,16 +85,22 @@ def dual_field(s: Any, x: np.ndarray, *, n_iter: int = 200, refit_every: int = 1
     y = fit_y(z)
     aty = s.AT_eff @ y
     full = np.zeros(ny * nx)  # the zero cells stay 0
+    div = np.empty((ny, nx))
+    all_cells = keep.size == ny * nx
+    fixed_c = np.ascontiguousarray(fixed_z, dtype=float)
+    free_c = np.ascontiguousarray(free)
     for k in range(n_iter):
-        u = grad_adjoint(zk, periodic).ravel()[keep]
+        adjoint_into(zk, periodic, div)
+        u = div.ravel() if all_cells else div.ravel()[keep]
         if k % refit_every == 0:
             # y eliminated (refitted at the extrapolated point, one Gram solve per step):
             # the step is then a gradient step of ½‖Π Gᵀz‖².
             y = fit_from(u)
             aty = s.AT_eff @ y
         full[keep] = u - aty
-        z_new = project(zk - step * grad(full.reshape(ny, nx), periodic))
-        t_new = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
-        zk = z_new + ((t - 1.0) / t_new) * (z_new - z)
-        z, t = z_new, t_new
+        t_new = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
+        # z ← Π(zk − step · D full), zk ← z + (t − 1)/t_new · (z − z_old), in one sweep.
+        dual_field_step(zk, z, full.reshape(ny, nx), free_c, fixed_c, step,
+                        (t - 1.0) / t_new, periodic, s.isotropic)
+        t = t_new
     return z, fit_y(z)

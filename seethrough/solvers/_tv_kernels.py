@@ -314,3 +314,71 @@ def ray_gram(A) -> np.ndarray:
         (At.indptr, np.int64), (At.indices, np.int64), (At.data, np.float64))]
     (_gram_lower_parallel if m >= PARALLEL_GRAM_ROWS else _gram_lower_serial)(*parts, out)
     return out
+
+
+# ---------------------------------------------------------------------------
+# Fused sweeps of the dual-field FISTA (``seethrough.solvers._tv_dual``): the
+# numpy version spent about two thirds of a step in a dozen array calls
+# (measured at 64²: 0.56 ms a step, of which the Gram solve and the two sparse
+# products take under 0.2 ms).
+
+
+@numba.njit(cache=True, nogil=True)
+def adjoint_into(g, periodic, out):  # pragma: no cover - compiled
+    """``out ← Dhᵀ g[0] + Dvᵀ g[1]`` (:func:`grad_adjoint`) in one pass; ``out`` (ny, nx)."""
+    ny, nx = out.shape
+    for i in range(1, ny - 1):
+        for j in range(1, nx - 1):
+            out[i, j] = g[0, i, j - 1] - g[0, i, j] + g[1, i - 1, j] - g[1, i, j]
+    for i in range(ny):
+        step = 1 if i == 0 or i == ny - 1 else max(nx - 1, 1)
+        for j in range(0, nx, step):
+            out[i, j] = _adjoint_at(g, i, j, ny, nx, periodic)
+
+
+@numba.njit(cache=True, nogil=True)
+def dual_field_step(zk, z, r, free, fixed, step, beta, periodic,
+                    isotropic):  # pragma: no cover - compiled
+    """One projected-gradient step with momentum of the dual-field FISTA, in place.
+
+    ``z_new = Π(zk − step · D r)`` with Π the projection onto the unit disc per
+    cell (isotropic) or the box per difference (anisotropic) where ``free``, and
+    ``fixed`` elsewhere; then ``zk ← z_new + beta (z_new − z)`` and ``z ← z_new``.
+    """
+    ny, nx = r.shape
+    for i in range(ny):
+        for j in range(nx):
+            rij = r[i, j]
+            if j < nx - 1:
+                g0 = r[i, j + 1] - rij
+            elif periodic:
+                g0 = rij - r[i, 0]
+            else:
+                g0 = 0.0
+            if i < ny - 1:
+                g1 = r[i + 1, j] - rij
+            elif periodic:
+                g1 = rij - r[0, j]
+            else:
+                g1 = 0.0
+            c0 = zk[0, i, j] - step * g0
+            c1 = zk[1, i, j] - step * g1
+            if isotropic:
+                if free[0, i, j]:
+                    mag = math.sqrt(c0 * c0 + c1 * c1)  # about 1: no overflow to guard
+                    if mag > 1.0:
+                        n0 = c0 / mag
+                        n1 = c1 / mag
+                    else:
+                        n0 = c0
+                        n1 = c1
+                else:
+                    n0 = fixed[0, i, j]
+                    n1 = fixed[1, i, j]
+            else:
+                n0 = min(max(c0, -1.0), 1.0) if free[0, i, j] else fixed[0, i, j]
+                n1 = min(max(c1, -1.0), 1.0) if free[1, i, j] else fixed[1, i, j]
+            zk[0, i, j] = n0 + beta * (n0 - z[0, i, j])
+            zk[1, i, j] = n1 + beta * (n1 - z[1, i, j])
+            z[0, i, j] = n0
+            z[1, i, j] = n1

@@ -808,22 +808,29 @@ class _ADMM:
         return rhs
 
     def _check(self, best, *, v, z, lam_v, w, do_polish) -> bool:
-        """Certificate at the ADMM iterate, then the polished face; whether a face's dual
-        was computed (a polished point better than the best one held)."""
+        """The polished face, then (unless the face certifies) the certificate at the ADMM
+        iterate; whether a face's dual was computed (a polished point better than the
+        best one held)."""
         x = self.primal_candidate(v)
         x_u = x.ravel()[self.keep]
-        if self.feasible(x):
-            obj = self.objective(x)
-            for y in self.multipliers_from_field(z, lam_v):
-                lb, yy = self.lower_bound(z, y, x_u)
-                self._update_best(best, x, obj, lb, yy, polished=False, z=self._last_z)
+        obj = self.objective(x) if self.feasible(x) else math.inf
+        tried = False
         if do_polish:
-            pol = polish(self, w=w, z=z, v=v, best_objective=best["obj"])
+            # The face first: when it certifies, the iterate's own bound (a full-grid
+            # repair, 2-4 ms at 64², 10-20 at 128²) is not needed.  Faces no better than
+            # the iterate are still skipped.
+            pol = polish(self, w=w, z=z, v=v, best_objective=min(best["obj"], obj))
             if pol is not None:
                 self._update_best(best, pol["x"], pol["objective"], pol["lower_bound"],
                                   pol["y"], polished=True, z=pol["z"])
-                return True
-        return False
+                tried = True
+                if pol["gap"] <= self.tol:
+                    return True
+        if math.isfinite(obj):
+            for y in self.multipliers_from_field(z, lam_v):
+                lb, yy = self.lower_bound(z, y, x_u)
+                self._update_best(best, x, obj, lb, yy, polished=False, z=self._last_z)
+        return tried
 
     def _y_original(self, y: np.ndarray) -> np.ndarray:
         """A multiplier of the scaled rows back in the units of ``b`` (all rows)."""
