@@ -39,6 +39,11 @@ from seethrough.solvers._tv_kernels import grad, grad_adjoint
 # FISTA iterations for the face dual, started from ADMM's multiplier (measured: 20 certify 64²
 # coordinated at ADMM iteration 20 in 0.063 s; 100 from z = 0 took 0.1 s, 5-10 delay it to 40-70).
 _FISTA = 20
+# ... run only when ADMM's own multiplier leaves the face's gap at most this (anisotropic
+# faces; measured on 60 faces at 32²-128², equality / ball / penalty: every face FISTA
+# certified started at 0.41 or less, and above 0.6 FISTA never moved the gap by more than
+# 0.02).  The isotropic faces always take the first 20 steps (one certified from 0.56).
+_FISTA_GO = 0.6
 # The isotropic face's dual (unit discs instead of boxes) needs more: measured at 64²
 # coordinated, 100 certify the first face (ADMM iteration 10, gap 3e-12); 50 certify at
 # iteration 20; 20 leave gaps of 1e-3.
@@ -248,8 +253,8 @@ def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
     # Starting fields on the free edges, tried until one certifies (the best bound is
     # kept): ADMM's multiplier; FISTA on the face's dual from it (the one that
     # certifies in the measured runs: gaps 0.41 / 2e-6 at 64² coordinated, 0.035 /
-    # 1e-5 at 128² random); zero, whose minimum-norm correction is the smoothest flow
-    # (gaps 0.91-0.99 there, so it comes last).
+    # 1e-5 at 128² random).  (Dropped: z = 0, the smoothest flow, tried last; on about
+    # 100 faces at 32²-128² it never certified and never beat the other two.)
     # Isotropic: FISTA goes on from its 20th step (to _FISTA_ISO in all) only when those
     # already bring the gap within _ISO_GO_ON (measured on the exact faces at 48²: 0.1-0.3
     # after 20 steps); a face whose point is far from optimal is not worth the longer run.
@@ -261,7 +266,7 @@ def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
         else:
             z_in = np.clip(z, -1.0, 1.0)
         yield z_in.ravel()
-        if _FISTA:
+        if _FISTA and (s.isotropic or gap_seen[0] <= _FISTA_GO):
             z_f = dual_field(s, x, n_iter=_FISTA, z0=z_in)[0]
             yield z_f.ravel()
             if s.isotropic and gap_seen[0] <= _ISO_GO_ON:
@@ -269,7 +274,6 @@ def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
                 yield z_f.ravel()
                 if gap_seen[0] <= _ISO_CLOSE:
                     yield dual_field(s, x, n_iter=_FISTA_ISO_MORE, z0=z_f)[0].ravel()
-        yield np.zeros(flat.size)
 
     for start in starts():
         zc = start.copy()

@@ -240,7 +240,11 @@ def tv(
     vertex once the support has settled, typically long before ADMM
     converges; for the isotropic norm it gives the exact optimum when that is
     piecewise constant (measured at 64² with coordinated rays: certified at
-    iteration 10 instead of 450), and otherwise ADMM goes on.
+    iteration 10 instead of 450), and otherwise ADMM goes on.  The face's
+    dual field comes from FISTA (Beck & Teboulle 2009) on the free part of
+    ∂TV, whose steps run as two fused numba sweeps (0.18 ms a step at 64²);
+    the face is tried first, and the certificate at the ADMM iterate is
+    computed only when the face does not certify.
 
     **Stopping rule.**  Stop with ``status="optimal"`` when a primal point
     ``x`` (feasible to rounding for ``"equality"``; ``‖Ax − b‖ ≤ eps(1 + tol)``
