@@ -134,7 +134,7 @@ def _forced(monkeypatch, module, force: str) -> list[int]:
 def test_tv_gives_the_same_bits_on_one_thread_and_on_all(monkeypatch, constraint):
     # 384 rays (the two-task product needs more than 128) and enough solves for the
     # Gram solver to switch to the explicit inverse (after 44), whose product is the
-    # kernel whose threads are chosen.
+    # kernel whose threads are chosen: a tolerance the run cannot reach keeps it solving.
     grid, A, b = _box_rays((40, 40), 384, 3, slice(10, 25), slice(8, 30))
     kwargs = {"eps": 0.05 * float(np.linalg.norm(b))} if constraint == "ball" else {}
     out, calls = {}, {}
@@ -142,7 +142,8 @@ def test_tv_gives_the_same_bits_on_one_thread_and_on_all(monkeypatch, constraint
         calls[force] = _forced(monkeypatch, tv_data, force)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
-            out[force] = tv(A, b, grid, constraint=constraint, max_iter=150, **kwargs)
+            out[force] = tv(A, b, grid, constraint=constraint, max_iter=150, tol=1e-15,
+                            **kwargs)
     assert len(calls["one"]) == len(calls["all"]) > 10
     assert out["one"].n_iter == out["all"].n_iter
     assert np.array_equal(out["one"].x, out["all"].x)
