@@ -40,10 +40,11 @@ from seethrough.solvers._tv_kernels import grad, grad_adjoint
 # coordinated at ADMM iteration 20 in 0.063 s; 100 from z = 0 took 0.1 s, 5-10 delay it to 40-70).
 _FISTA = 20
 # ... run only when ADMM's own multiplier leaves the face's gap at most this (anisotropic
-# faces; measured on 60 faces at 32²-128², equality / ball / penalty: every face FISTA
-# certified started at 0.41 or less, and above 0.6 FISTA never moved the gap by more than
-# 0.02).  The isotropic faces always take the first 20 steps (one certified from 0.56).
-_FISTA_GO = 0.6
+# faces; measured on 60 faces at 32²-256², equality / ball / penalty: the faces FISTA
+# certified started at 0.41-0.62 (128² and 256² coordinated: 0.61-0.62), and above 0.9
+# FISTA never moved the gap by more than 0.02).  The isotropic faces always take the
+# first 20 steps (one certified from 0.56).
+_FISTA_GO = 0.9
 # The isotropic face's dual (unit discs instead of boxes) needs more: measured at 64²
 # coordinated, 100 certify the first face (ADMM iteration 10, gap 3e-12); 50 certify at
 # iteration 20; 20 leave gaps of 1e-3.
