@@ -225,7 +225,8 @@ def test_gram_solver_switches_early_when_enough_solves_are_announced() -> None:
     gs.expect(gs.switch_at)  # it would: the explicit inverse now, before those solves
     assert gs.explicit and gs.calls == 1
     np.testing.assert_allclose(gs.solve(r, refine=True), ref, rtol=1e-10)
-    kept = _gram_solver(M, lambda h: M @ h)
-    kept.switch_at = float("inf")  # switch=False (the ridge fit): announcements change nothing
+    U = np.asfortranarray(M.copy())
+    assert pair.cholesky_upper(U) == 0
+    kept = GramSolver(U, lambda h: M @ h, switch=False)  # the ridge fit's: never switches
     kept.expect(10**6)
     assert not kept.explicit

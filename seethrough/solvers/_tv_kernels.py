@@ -152,6 +152,25 @@ def _adjoint_at(g, i, j, ny, nx, periodic):  # pragma: no cover - compiled
     return out
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _forward_at(f, i, j, ny, nx, periodic):  # pragma: no cover - compiled
+    """``(Dh f, Dv f)`` at cell ``(i, j)`` (:func:`grad`: Eq. 16 as printed when periodic)."""
+    fij = f[i, j]
+    if j < nx - 1:
+        g0 = f[i, j + 1] - fij
+    elif periodic:
+        g0 = fij - f[i, 0]
+    else:
+        g0 = 0.0
+    if i < ny - 1:
+        g1 = f[i + 1, j] - fij
+    elif periodic:
+        g1 = fij - f[0, j]
+    else:
+        g1 = 0.0
+    return g0, g1
+
+
 @numba.njit(cache=True, nogil=True)
 def fused_w_step(f, w, uw, v, uv, qv, dw, inv_rho, relax, periodic,
                  isotropic):  # pragma: no cover - compiled
@@ -170,18 +189,7 @@ def fused_w_step(f, w, uw, v, uv, qv, dw, inv_rho, relax, periodic,
     for i in range(ny):
         for j in range(nx):
             fij = f[i, j]
-            if j < nx - 1:
-                g0 = f[i, j + 1] - fij
-            elif periodic:
-                g0 = fij - f[i, 0]
-            else:
-                g0 = 0.0
-            if i < ny - 1:
-                g1 = f[i + 1, j] - fij
-            elif periodic:
-                g1 = fij - f[0, j]
-            else:
-                g1 = 0.0
+            g0, g1 = _forward_at(f, i, j, ny, nx, periodic)
             s_g += g0 * g0 + g1 * g1
             w0 = w[0, i, j]
             w1 = w[1, i, j]
@@ -348,19 +356,7 @@ def dual_field_step(zk, z, r, free, fixed, step, beta, periodic,
     ny, nx = r.shape
     for i in range(ny):
         for j in range(nx):
-            rij = r[i, j]
-            if j < nx - 1:
-                g0 = r[i, j + 1] - rij
-            elif periodic:
-                g0 = rij - r[i, 0]
-            else:
-                g0 = 0.0
-            if i < ny - 1:
-                g1 = r[i + 1, j] - rij
-            elif periodic:
-                g1 = rij - r[0, j]
-            else:
-                g1 = 0.0
+            g0, g1 = _forward_at(r, i, j, ny, nx, periodic)
             c0 = zk[0, i, j] - step * g0
             c1 = zk[1, i, j] - step * g1
             if isotropic:
