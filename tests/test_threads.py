@@ -125,7 +125,11 @@ def _forced(monkeypatch, module, force: str) -> list[int]:
             made.append(1)
             return super().__call__(fn, *args)
 
-    monkeypatch.setattr(module, "ThreadChoice", functools.partial(Forced, force=force))
+    if hasattr(module, "ThreadChoice"):
+        monkeypatch.setattr(module, "ThreadChoice", functools.partial(Forced, force=force))
+    else:
+        monkeypatch.setattr(module, "shared_choice",
+                            lambda kind, n, **options: Forced(force=force))
     return made
 
 
@@ -164,3 +168,11 @@ def test_bcs_gives_the_same_bits_on_one_thread_and_on_all(monkeypatch):
     assert np.array_equal(out["one"].x, out["all"].x)
     assert np.array_equal(out["one"].variance, out["all"].variance)
     assert out["one"].sigma0 == out["all"].sigma0
+
+
+def test_shared_choice_is_one_chooser_per_kind_and_size_class():
+    a = _threads.shared_choice("test kind", 600, burst=3, probe_every=10)
+    assert _threads.shared_choice("test kind", 1000) is a  # 600 and 1000: both 2^9..2^10-1
+    assert a.burst == 3  # made with the first call's options
+    assert _threads.shared_choice("test kind", 1100) is not a
+    assert _threads.shared_choice("other kind", 600) is not a

@@ -55,7 +55,7 @@ from numba import types
 from numba.extending import get_cython_function_address
 
 from seethrough.solvers._blas import single_threaded
-from seethrough.solvers._threads import ThreadChoice
+from seethrough.solvers._threads import ThreadChoice, shared_choice
 
 LEAF = 192
 """Matrices of at most this many rows run on one thread (measured: the split gains
@@ -333,7 +333,6 @@ def _split_equal_work(k: int) -> int:
     return int(round(k / math.sqrt(2.0)))
 
 
-_CHOICES: dict[tuple[str, int], ThreadChoice] = {}
 FORCE: str | None = None
 """``"all"`` or ``"one"``: every factorisation runs that way (tests, measurements)."""
 CHOOSE_MAX_ROWS = 4096
@@ -352,10 +351,7 @@ def _chosen(kind: str, n: int, fn, *args):
         return ThreadChoice(force=FORCE)(fn, *args)
     if n > CHOOSE_MAX_ROWS:
         return fn(*args)
-    key = (kind, int(n).bit_length())
-    choice = _CHOICES.get(key)
-    if choice is None:
-        choice = _CHOICES[key] = ThreadChoice(probe_every=32, burst=2)
+    choice = shared_choice(kind, n, probe_every=32, burst=2)
     return choice(fn, *args)
 
 

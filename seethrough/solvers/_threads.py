@@ -19,13 +19,17 @@ change pays for waking the second thread (or finds its data out of cache),
 which the steady state does not (measured in the ADMM loop at m = 614 on an
 idle machine: a lone two-thread call among one-thread ones took 0.125 ms,
 and the choice it suggested made the run 5-10 % slower than two threads
-throughout).  The TV Gram product and each BCS EM iteration have a chooser of
-their own; the factorisations of ``_lapack_pair`` share one per kind and
-size class across the process, so that a program that factors many matrices
-of a size learns the choice.  The kernels it is used for give the same bits
-on any number of threads (their split into tasks depends only on the sizes;
-``tests/test_lapack_pair.py`` and ``tests/test_threads.py`` check this), so
-the choice changes the time, never the result.
+throughout).  Each BCS run has a chooser of its own; the TV Gram product and
+the factorisations of ``_lapack_pair`` share one per kind and size class
+across the process (:func:`shared_choice`), so that a program that solves
+many problems of a size learns the choice once: a fresh chooser spends its
+first calls on trials, and under load each trial on two threads waits for the
+busy core (measured at 64² coordinated rays, 23 products per solve, with other
+jobs on the second core: the products of five solves took 140 ms with a
+chooser per solve, 18 ms with the shared one).  The kernels it is used for
+give the same bits on any number of threads (their split into tasks depends
+only on the sizes; ``tests/test_lapack_pair.py`` and ``tests/test_threads.py``
+check this), so the choice changes the time, never the result.
 """
 
 from __future__ import annotations
@@ -125,3 +129,18 @@ class ThreadChoice:
         if self.force is not None:
             return self.force
         return "one" if self.cost[False] < self.cost[True] else "all"
+
+
+_SHARED: dict[tuple[str, int], ThreadChoice] = {}
+
+
+def shared_choice(kind: str, n: int, **options: Any) -> ThreadChoice:
+    """The process's chooser for kernels of ``kind`` on n rows (n within a factor of 2).
+
+    Made with ``options`` (see :class:`ThreadChoice`) at the first call for a key.
+    """
+    key = (kind, int(n).bit_length())
+    choice = _SHARED.get(key)
+    if choice is None:
+        choice = _SHARED[key] = ThreadChoice(**options)
+    return choice

@@ -28,7 +28,7 @@ import scipy.sparse.linalg as spla
 from scipy.linalg import blas
 
 from seethrough.solvers import _lapack_pair as pair
-from seethrough.solvers._threads import ThreadChoice
+from seethrough.solvers._threads import shared_choice
 from seethrough.solvers._tv_kernels import ray_gram
 
 DIRECT_MAX_ROWS: int | None = None
@@ -161,9 +161,9 @@ class GramSolver:
     break-even after about 55, 70 and 150 solves), so a run never pays more
     than about twice the better of the two choices; it depends only on the
     count, so runs are reproducible.  The product runs on both cores or on one,
-    whichever has been faster lately (``_threads.ThreadChoice``: with another
-    job on the second core the two-task product waits for it, 7.7 ms instead
-    of 0.05 at m = 614); both give the same bits.
+    whichever has been faster lately in the process (``_threads.shared_choice``:
+    with another job on the second core the two-task product waits for it,
+    7.7 ms instead of 0.05 at m = 614); both give the same bits.
 
     A product with an explicit inverse is accurate to κ(M)·eps in its residual
     (substitution: eps), so ``solve(refine=True)`` adds steps of iterative
@@ -181,8 +181,9 @@ class GramSolver:
         self.explicit = False
         self.calls = 0
         self.switch_at = 40 + U.shape[0] // 80 if switch else math.inf
-        # The two-task product stalls when the second core is busy (see _threads).
-        self.threads = ThreadChoice()
+        # The two-task product stalls when the second core is busy (see _threads); the
+        # choice is learnt across the solves of a process, not again in each.
+        self.threads = shared_choice("gram product", U.shape[0])
 
     def _apply(self, r: np.ndarray) -> np.ndarray:
         M, slots = self.M, self.slots
