@@ -107,16 +107,31 @@ def _done_keys(path: Path) -> tuple[set[str], list[str]]:
     return set(df["task"].astype(str)), list(df.columns)
 
 
-def _iter_results(exp: Experiment, todo: list[tuple[str, int, dict[str, Any]]], *, jobs: int,
-                  dask: str | None) -> Iterator[list[dict[str, Any]]]:
-    if dask:
-        from distributed import Client, as_completed
+DASK_TIMEOUT = "10s"
+"""How long to wait for the Dask scheduler before giving up."""
 
-        with Client(dask) as client:
-            futures = [client.submit(run_task, exp.name, exp.trial, k, t, p, pure=False)
-                       for k, t, p in todo]
-            for fut in as_completed(futures):
-                yield fut.result()
+
+def _dask_client(address: str) -> Any:
+    """A client of the scheduler at ``address``, or a ValueError naming ``dask``."""
+    from distributed import Client
+
+    try:
+        return Client(address, timeout=DASK_TIMEOUT)
+    except (OSError, ValueError, TimeoutError) as exc:
+        msg = (f"dask: expected the address of a running Dask scheduler (tcp://HOST:PORT), "
+               f"got {address!r}, which gave: {exc}")
+        raise ValueError(msg) from exc
+
+
+def _iter_results(exp: Experiment, todo: list[tuple[str, int, dict[str, Any]]], *, jobs: int,
+                  client: Any = None) -> Iterator[list[dict[str, Any]]]:
+    if client is not None:
+        from distributed import as_completed
+
+        futures = [client.submit(run_task, exp.name, exp.trial, k, t, p, pure=False)
+                   for k, t, p in todo]
+        for fut in as_completed(futures):
+            yield fut.result()
     elif jobs == 1:
         for k, t, p in todo:
             yield run_task(exp.name, exp.trial, k, t, p)
@@ -179,6 +194,19 @@ def run_experiment(
         raise ValueError(msg)
     tasks = _tasks(exp, trials, quick)
     order = {k: i for i, (k, _, _) in enumerate(tasks)}
+    # The scheduler is reached before anything is written (no empty output folder).
+    client = _dask_client(dask) if dask else None
+    try:
+        return _run(exp, tasks, order, jobs=jobs, client=client, out=out, resume=resume,
+                    force=force, progress=progress)
+    finally:
+        if client is not None:
+            client.close()
+
+
+def _run(exp: Experiment, tasks: list[tuple[str, int, dict[str, Any]]], order: dict[str, int],
+         *, jobs: int, client: Any, out: str | os.PathLike[str] | None, resume: bool,
+         force: bool, progress: bool) -> pd.DataFrame:
     results_file = None
     done: set[str] = set()
     rows: list[dict[str, Any]] = []
@@ -203,7 +231,7 @@ def run_experiment(
     bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc=exp.name, unit="trial",
                file=sys.stderr, disable=not progress)
     try:
-        for task_rows in _iter_results(exp, todo, jobs=jobs, dask=dask):
+        for task_rows in _iter_results(exp, todo, jobs=jobs, client=client):
             if results_file is not None:
                 results_file.append(task_rows)
             rows.extend(task_rows)

@@ -1,7 +1,12 @@
 """Writing outputs safely: to a temporary path beside the target, then renamed.
 
 A failed run leaves no half-written file or folder, and nothing is
-overwritten unless ``force=True``.
+overwritten unless ``force=True``.  The target is checked before any work
+(:func:`check_target`): a usable name, a parent that is (or can become) a
+folder, and, for a file, not an existing folder.  The files and folders
+written get the permissions of a plain ``open``/``mkdir`` (0666 / 0777 less
+the umask), not the owner-only ones of :mod:`tempfile`, so that a map server
+running as another user can read the maps.
 """
 
 from __future__ import annotations
@@ -14,38 +19,76 @@ from collections.abc import Iterator
 from pathlib import Path
 
 
-def _refuse_existing(target: Path, force: bool) -> None:
-    if target.exists() and not force:
-        msg = (f"{target} already exists; pass force=True (--force on the command line) "
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def check_target(target: str | os.PathLike[str], *, force: bool = False,
+                 kind: str = "file") -> Path:
+    """The output path ``target`` as a Path, once it is known to be writable as ``kind``.
+
+    Raises ``ValueError`` for an empty name, ``.`` or ``..``, a parent that is an
+    existing file, or (``kind="file"``) a target that is an existing folder;
+    ``FileExistsError`` when it exists and ``force`` is false.
+    """
+    raw = os.fspath(target)
+    path = Path(raw)
+    if not raw.strip() or path.name in ("", ".", "..") or raw.endswith(("/.", "/..")):
+        msg = f"output path: expected a file or folder name, got {raw!r}"
+        raise ValueError(msg)
+    for parent in (path.parent, *path.parent.parents):
+        if parent.exists():
+            if not parent.is_dir():
+                msg = f"output path {raw}: {parent} is a file, not a folder"
+                raise ValueError(msg)
+            break
+    if kind == "file" and path.is_dir():
+        msg = f"output path {raw}: expected a file, but it is an existing folder"
+        raise ValueError(msg)
+    if path.exists() and not force:
+        msg = (f"{path} already exists; pass force=True (--force on the command line) "
                "to replace it")
         raise FileExistsError(msg)
+    return path
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        path.unlink(missing_ok=True)
 
 
 @contextlib.contextmanager
 def atomic_dir(target: str | os.PathLike[str], *, force: bool = False) -> Iterator[Path]:
     """Yield a temporary folder that becomes ``target`` when the block succeeds.
 
-    On an exception the temporary folder is removed and ``target`` is left
-    as it was.
+    On an exception (in the block or in the final rename) the temporary
+    folder is removed and ``target`` is left as it was.
     """
-    target = Path(target)
-    _refuse_existing(target, force)
+    target = check_target(target, force=force, kind="folder")
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
     try:
         yield tmp
+        tmp.chmod(0o777 & ~_umask())
+        if target.exists():
+            old = target.with_name(f".{target.name}.old")
+            _remove(old)
+            target.rename(old)
+            try:
+                tmp.rename(target)
+            except BaseException:
+                old.rename(target)
+                raise
+            _remove(old)
+        else:
+            tmp.rename(target)
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        _remove(tmp)
         raise
-    if target.exists():
-        old = target.with_name(f".{target.name}.old")
-        if old.exists():
-            shutil.rmtree(old) if old.is_dir() else old.unlink()
-        target.rename(old)
-        tmp.rename(target)
-        shutil.rmtree(old) if old.is_dir() else old.unlink()
-    else:
-        tmp.rename(target)
 
 
 @contextlib.contextmanager
@@ -53,15 +96,15 @@ def atomic_file(
     target: str | os.PathLike[str], *, force: bool = False, mode: str = "w"
 ) -> Iterator[Path]:
     """Yield a temporary file path that replaces ``target`` when the block succeeds."""
-    target = Path(target)
-    _refuse_existing(target, force)
+    target = check_target(target, force=force, kind="file")
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     os.close(fd)
     tmp = Path(name)
     try:
         yield tmp
+        tmp.chmod(0o666 & ~_umask())
+        os.replace(tmp, target)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    os.replace(tmp, target)

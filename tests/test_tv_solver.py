@@ -438,6 +438,38 @@ def test_all_rays_empty() -> None:
         np.testing.assert_array_equal(out.x, np.zeros((4, 4)))
 
 
+@pytest.mark.parametrize(("constraint", "kw", "scale", "status"), [
+    ("equality", {}, 0.0, OPTIMAL), ("equality", {}, 1.0, INFEASIBLE),
+    ("ball", {"eps": 1e3}, 1.0, OPTIMAL), ("ball", {"eps": 0.1}, 1.0, INFEASIBLE),
+    ("penalty", {"mu": 2.0}, 1.0, OPTIMAL), ("penalty", {"mu": 2.0}, 0.0, OPTIMAL)])
+def test_every_cell_fixed_is_decided_without_iterating(constraint, kw, scale, status) -> None:
+    """No unknown cell: f = 0, feasible iff the data allow it (the verdict of cvxpy)."""
+    grid, A, alpha, _ = _instance(3, 6, 6, 0.4)
+    b = scale * (A @ alpha.ravel())
+    zero = np.ones(grid.shape, dtype=bool)
+    out = tv(A, b, grid, constraint=constraint, zero=zero, **kw)
+    assert out.status == status and out.n_iter == 0
+    if status == OPTIMAL:
+        ref = formulations.tv(A, b, grid, constraint=constraint, zero=zero, **kw)
+        np.testing.assert_array_equal(out.x, np.zeros(grid.shape))
+        assert out.objective == pytest.approx(ref.objective, rel=1e-9, abs=1e-9)
+    else:
+        assert np.isnan(out.x).all()
+        with pytest.raises(formulations.InfeasibleProblemError):
+            formulations.tv(A, b, grid, constraint=constraint, zero=zero, **kw)
+
+
+def test_ball_whose_empty_rays_alone_exceed_eps_is_infeasible() -> None:
+    grid, A, alpha, _ = _instance(4, 6, 6, 0.4)
+    A = sp.vstack([A, sp.csr_array((1, grid.n))]).tocsr()  # a ray that misses the grid
+    b = np.append(A[:-1] @ alpha.ravel(), 5.0)
+    out = tv(A, b, grid, constraint="ball", eps=1.0)
+    assert out.status == INFEASIBLE and out.n_iter == 0
+    assert "rows [" in out.info["message"] and "eps = 1" in out.info["message"]
+    with pytest.raises(formulations.InfeasibleProblemError):
+        formulations.tv(A, b, grid, constraint="ball", eps=1.0)
+
+
 def test_duplicate_empty_and_zero_only_rays() -> None:
     """Redundant rows change nothing: compare with cvxpy on the problem without them."""
     grid, A, alpha, _ = _instance(5, 9, 9, 0.35)

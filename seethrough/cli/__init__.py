@@ -46,8 +46,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         code = args.func(args)
-    except (ValueError, TypeError, FileNotFoundError, FileExistsError) as exc:
+    except (ValueError, TypeError, FileExistsError) as exc:
         print(f"seethrough {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # missing or unreadable files, read-only folders, a full disk
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"seethrough {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"seethrough {args.command}: interrupted", file=sys.stderr)

@@ -149,7 +149,8 @@ def tv(
         ``A f = b`` (Eq. 17); ``‖A f − b‖₂ ≤ eps``; or the objective
         ``TV(f) + (mu/2)‖A f − b‖₂²``.
     eps, mu : float
-        Required with ``"ball"`` (radius ≥ 0) resp. ``"penalty"`` (weight > 0).
+        Required with ``"ball"`` (radius ≥ 0; 0 is solved as ``"equality"``,
+        the same problem) resp. ``"penalty"`` (weight > 0).
     boundary : {"periodic", "neumann"}
         Difference past the last column / row (:mod:`seethrough.operators`).
     zero : bool array (ny, nx), optional
@@ -161,7 +162,14 @@ def tv(
     x0 : array (ny, nx), optional
         Warm start (e.g. the solution of a neighbouring problem).  Its
         multipliers are estimated from the optimality conditions at ``x0``
-        and ``x0`` is checked (certified) before the first iteration.
+        and ``x0`` is put to the certificate before the first iteration.  That
+        certifies it when its face is polished and certified as in a cold run
+        (the reference problems' anisotropic equality, penalty and ball
+        optima: at once or at the first check); otherwise the estimated
+        multipliers are poor (relative gaps 0.04-0.36 on 8 × 8 optima of
+        every variant) and the run can take as many iterations as a cold
+        start, or more (an 8 × 8 isotropic non-negative optimum: 1,610 against
+        730).
     tol : float, default 1e-6
         Relative optimality gap at which to stop (see Notes).  1e-6 keeps the
         returned objective well inside the 1e-4 agreement with Clarabel's
@@ -278,6 +286,14 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
     (grid, A, b, norm, constraint, eps, mu, boundary, zero, nonneg, x0, tol,
      max_iter) = _validate(A, b, grid, norm, constraint, eps, mu, boundary, zero, nonneg, x0,
                            tol, max_iter, callback)
+    if constraint == "ball" and eps == 0.0:
+        # ‖Af − b‖ ≤ 0 is A f = b: the equality solver reaches it exactly (the ball's
+        # ADMM would only approach it).
+        constraint, eps = "equality", None
+    trivial = _rays_without_unknowns(A, b, grid, zero=zero, constraint=constraint, eps=eps,
+                                     mu=mu, t_start=t_start)
+    if trivial is not None:
+        return trivial
     solver = _ADMM(A, b, grid.shape, norm=norm, constraint=constraint, eps=eps, mu=mu,
                    boundary=boundary, zero=zero, nonneg=nonneg, tol=tol)
     try:
@@ -370,6 +386,46 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
     return Solution(x=result["x"], objective=result["objective"], status=status,
                     n_iter=result["n_iter"], solve_time=time.perf_counter() - t_start,
                     solver=SOLVER_NAME, history=result["history"], info=result["info"])
+
+
+def _rays_without_unknowns(A, b, grid, *, zero, constraint, eps, mu, t_start
+                           ) -> Solution | None:
+    """The cases that rays meeting no unknown cell decide at once, or ``None``.
+
+    Such a ray adds bᵢ to the residual whatever f is.  ``"ball"``: when those
+    rows alone exceed eps, nothing is feasible.  When no ray meets an unknown
+    cell at all (every cell in ``zero``, or every ray through zero cells only),
+    f = 0 is optimal (TV ≥ 0 = TV(0), and the data term does not depend on f),
+    feasible iff b = 0 (equality) or ‖b‖ ≤ eps (ball).
+    """
+    keep = np.ones(grid.n, dtype=bool) if zero is None else ~zero.ravel()
+    live = np.asarray(abs(sp.csr_array(A)) @ keep.astype(float)).ravel() > 0
+    dead_norm = float(np.linalg.norm(b[~live]))
+    rows = np.flatnonzero(~live)
+    shown = f"{rows[:5].tolist()}{'...' if rows.size > 5 else ''}"
+
+    def solution(status: str, objective: float, message: str) -> Solution:
+        x = np.zeros(grid.shape) if status == OPTIMAL else np.full(grid.shape, np.nan)
+        return Solution(x=x, objective=objective, status=status, n_iter=0,
+                        solve_time=time.perf_counter() - t_start, solver=SOLVER_NAME,
+                        info={"message": message, "rays_without_unknowns": rows})
+
+    if constraint == "ball" and dead_norm > eps * (1 + 1e-9):
+        return solution(INFEASIBLE, math.nan,
+                        f"the {rows.size} rays that meet no unknown cell (rows {shown}) "
+                        f"alone leave a residual {dead_norm:.6g} > eps = {eps:.6g}: no f is "
+                        "feasible (rays outside the grid, or through fixed cells only)")
+    if live.any():
+        return None
+    if constraint == "penalty":
+        return solution(OPTIMAL, 0.5 * mu * dead_norm**2,
+                        "no ray meets an unknown cell: f = 0 is optimal")
+    if constraint == "equality" and dead_norm > 0:
+        return solution(INFEASIBLE, math.nan,
+                        f"no ray meets an unknown cell, and b != 0 (norm {dead_norm:.6g}): "
+                        "A f = b has no solution (rays outside the grid, or through fixed "
+                        "cells only)")
+    return solution(OPTIMAL, 0.0, "no ray meets an unknown cell: f = 0 is optimal")
 
 
 def _merge(first: dict, second: dict) -> dict:
