@@ -186,7 +186,9 @@ def tv(
         (+ the penalty); ``status`` ``"optimal"``, ``"max_iter"`` (with a
         :class:`~seethrough.ConvergenceWarning`), ``"infeasible"`` (an
         inconsistent equality system: ``info["message"]`` suggests
-        ``constraint="ball"``) or ``"error"`` with a ``RuntimeWarning`` (the
+        ``constraint="ball"``; a ball whose rays that meet no unknown cell
+        alone exceed eps; no unknown cell and data that f = 0 does not meet)
+        or ``"error"`` with a ``RuntimeWarning`` (the
         Cholesky factor of ``A Aᵀ`` does not reproduce the data: rays dependent
         to within rounding, beyond what its rank detection resolves; or
         iterates that overflowed before any feasible point was held; ``x`` is
