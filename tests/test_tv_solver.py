@@ -631,3 +631,31 @@ def test_isotropic_piecewise_constant_optimum_is_polished_and_certified_early() 
     assert out.objective == pytest.approx(ref.objective, rel=1e-7)  # ... at the exact optimum
     assert out.n_iter <= 50
     _check_against(ref, out, A, b, kwargs={"norm": "isotropic", "constraint": "equality"})
+
+
+@pytest.mark.parametrize(("constraint", "kw"), [("penalty", {"mu": 5e5}),
+                                               ("ball", {"eps": 0.05, "norm": "isotropic"})])
+def test_bound_stays_below_the_optimum_with_nearly_dependent_rays(constraint, kw) -> None:
+    """A ray that nearly repeats another and measures more: the null-space completion of
+    the data multiplier is not exact there, and what it adds to the dual residual must
+    be charged (uncharged, the "bound" came out 126.553 above the optimum 126.515)."""
+    from seethrough.rays import ray_matrix
+    from seethrough.sampling import sample
+
+    grid = Grid((8, 8))
+    tx, rx = sample(grid, "random", rate=30, seed=2)
+    A = ray_matrix(grid, tx, rx).toarray()
+    truth = np.zeros((8, 8))
+    truth[2:5, 2:6] = 1.0
+    r = A[2].copy()
+    r[np.flatnonzero(r)[0]] += 1e-6
+    A = np.vstack([A, r])
+    b = A @ truth.ravel()
+    b[-1] += 0.03
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        out = tv(A, b, grid, constraint=constraint, max_iter=1000, **kw)
+    ref = formulations.tv(A, b, grid, constraint=constraint, **kw)
+    assert out.info["lower_bound"] <= ref.objective * (1 + 1e-7)
+    if out.status == OPTIMAL:
+        assert out.objective <= ref.objective * (1 + 2e-6)

@@ -646,12 +646,20 @@ class _ADMM:
         cert = certify(z, y, A_u=self.A_eff, AT_u=self.AT_eff, repairer=rep,
                        isotropic=self.isotropic, nonneg=self.nonneg, active=None,
                        n_project=n_project, stop_gamma=stop_gamma)
-        yy = cert.y / cert.gamma
+        y_c = cert.y / cert.gamma
+        infeasibility = cert.infeasibility / cert.gamma
+        yy = y_c
         if self.constraint != "equality":
-            yy = self._complete_null(yy)
+            yy = self._complete_null(y_c)
+            if yy is not y_c:
+                # The completion lies in null(Aᵀ) only as far as the ridge fit resolves
+                # it: with nearly dependent rays Aᵀ of it is not 0 (measured: 0.057 on an
+                # 8 × 8 penalty problem, which without this charge gave a "bound" above
+                # the optimum), so what it adds to the dual residual is charged.
+                infeasibility += float(np.abs(self.AT_eff @ (yy - y_c)).max(initial=0.0))
         val = dual_value(yy, self.b_eff, self.constraint, self.eps or 0.0, self.mu or 1.0)
         # Weak duality with a dual residual res: P >= D - ‖res‖∞ ‖f‖₁.
-        val -= cert.infeasibility / cert.gamma * float(np.abs(x_u).sum())
+        val -= infeasibility * float(np.abs(x_u).sum())
         self._last_z = cert.z / cert.gamma
         return val, yy
 
