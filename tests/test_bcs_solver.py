@@ -259,9 +259,16 @@ def test_all_cells_fixed():
     zero = np.ones((3, 3), bool)
     mean, var = posterior(A, y, g, zeta=1.0, sigma0=0.5, sigma=1.0, zero=zero)
     assert np.all(mean == 0) and np.all(var == 0)
-    sol = bcs(A, y, g, zeta=1.0, sigma0=0.5, zero=zero)
+    with pytest.warns(RuntimeWarning, match="no ray meets a cell"):
+        sol = bcs(A, y, g, zeta=1.0, sigma0=0.5, zero=zero)
     assert sol.status == "optimal" and np.all(sol.x == 0)
     assert sol.info["sigma0_next"] == pytest.approx(np.sqrt(y @ y / 4), rel=1e-12)
+    # σ₀ is a hyper-parameter of the stopping rule too: from σ₀ = 0 the run goes on to
+    # EM's σ₀ = ‖y‖/√m, where the MAP objective ‖y‖²/(2σ₀²) = m/2 is finite.
+    with pytest.warns(RuntimeWarning, match="no ray meets a cell"):
+        sol0 = bcs(A, y, g, zeta=1.0, zero=zero)
+    assert sol0.sigma0 == pytest.approx(np.sqrt(y @ y / 4), rel=1e-12)
+    assert sol0.objective == pytest.approx(2.0, rel=1e-9)
 
 
 # --------------------------------------------------------------------------- arguments
@@ -492,3 +499,69 @@ def test_noiseless_posterior_warns_on_data_no_map_explains() -> None:
         mean, _ = posterior(A, [1.0, 1.0, 1.0], (1, 3), **args)
     ref = formulations.bcs_map(A, [1.0, 1.0, 1.0], (1, 3), **args)
     np.testing.assert_allclose(mean, ref.x, atol=1e-6)
+
+
+def test_cell_space_form_with_prior_deviations_over_six_decades():
+    """One σ_k a million times the others: the cell-space form (p < m) must still give the
+    posterior of Eq. 11 (eigh of HᵀH lost the small eigenvalues: data residual 1.67)."""
+    g, A, y, _, unknown = instance(21, shape=(6, 6), m=14)
+    zero = np.ones(g.shape, dtype=bool)
+    zero[1:4, 2:5] = False  # 9 unknown cells < 14 rays: cell space
+    sigma = np.ones(g.shape)
+    sigma[2, 3] = 1e6
+    mean, var = posterior(A, y, g, zeta=0.6, sigma0=1e-3, sigma=sigma, zero=zero, form="cell")
+    cells = np.flatnonzero(~zero.ravel())
+    # Eq. 11 with R = D S D written as Σ = D (D AᵀA D / σ₀² + S⁻¹)⁻¹ D, which keeps the
+    # six decades of D out of the inverse (R⁻¹ itself would carry them squared).
+    Ac, d = A[:, cells], sigma.ravel()[cells]
+    inner = np.linalg.inv((d[:, None] * (Ac.T @ Ac) * d[None, :]) / 1e-6
+                          + np.linalg.inv(dense_S(g, 0.6, cells)))
+    Sigma_ref = d[:, None] * inner * d[None, :]
+    mean_ref = Sigma_ref @ Ac.T @ y / 1e-6
+    np.testing.assert_allclose(mean.ravel()[cells], mean_ref, rtol=0,
+                               atol=1e-6 * np.abs(mean_ref).max())
+    np.testing.assert_allclose(var.ravel()[cells], np.diag(Sigma_ref), rtol=1e-6, atol=1e-12)
+
+
+def test_runaway_sigmas_are_reported(monkeypatch):
+    """A map one of whose cells alone adds far more than any measurement to a ray (the σ_k
+    ran away): warned, with the amplification max|α̂|·max|Φ|/max|y| in ``info``."""
+    import dataclasses
+
+    g, A, y, _, _ = instance(22, shape=(4, 4), m=6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        healthy = bcs(A, y, g, zeta=0.6, sigma0=0.1, max_iter=5)
+    expected = np.abs(healthy.x).max() * np.abs(A).max() / np.abs(y).max()
+    assert healthy.info["amplification"] == pytest.approx(expected, rel=1e-12)
+    assert healthy.info["amplification"] < 10
+    # The same posterior with the means blown up, as the runaway leaves them.
+    from seethrough.solvers._bcs_engine import PosteriorEngine
+
+    real = PosteriorEngine.posterior
+    monkeypatch.setattr(PosteriorEngine, "posterior", lambda self, *a:
+                        dataclasses.replace(real(self, *a), mean=1e6 * real(self, *a).mean))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        with pytest.warns(RuntimeWarning, match="run away"):
+            bad = bcs(A, y, g, zeta=0.6, sigma0=0.1, max_iter=1)
+    assert bad.info["amplification"] > 1e3
+
+
+def test_floored_rays_at_a_positive_sigma0_are_reported():
+    """σ₀ > 0 below the pivot floor: the rays it leaves out make x the posterior given the
+    others, which is said (and counted), not passed off as the posterior at σ₀."""
+    from seethrough.rays import ray_matrix
+    from seethrough.sampling import sample
+
+    g = Grid((8, 8), resolution=0.5)
+    truth = np.zeros((8, 8))
+    truth[2:5, 3:6] = 1.0
+    tx, rx = sample(g, "random", rate=30, seed=2)
+    A = ray_matrix(g, tx, rx)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        with pytest.warns(RuntimeWarning, match="below the pivot floor"):
+            sol = bcs(A, A @ truth.ravel(), g, zeta=0.5)
+    assert sol.sigma0 > 0 and sol.info["floored_rays"] > 0

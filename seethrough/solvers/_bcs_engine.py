@@ -36,9 +36,10 @@ measurement space (m ≤ p, p = number of cells with σ_k > 0)
 cell space (p < m)
     with S_PP = L_F L_Fᵀ (Cholesky of the correlation of the active cells, or
     its eigen-factor floored at PIVOT_FLOOR if it is numerically singular),
-    H = U L_F and M = Hᵀ H = V Λ Vᵀ (eigh; λ ≤ PIVOT_FLOOR · λ_max count as
-    0): α̂ = D L_F (M + σ₀² I)⁺ Hᵀ y and Σ = σ₀² D L_F (M + σ₀²I)⁺ L_Fᵀ D,
-    whose σ₀ → 0 limit is the projector on the null space of M.
+    H = U L_F and M = Hᵀ H = V Λ Vᵀ (from the SVD H = W diag(s) Vᵀ, λ = s²;
+    with σ₀ = 0, λ ≤ PIVOT_FLOOR · λ_max count as 0): α̂ = D L_F (M + σ₀² I)⁺
+    Hᵀ y and Σ = σ₀² D L_F (M + σ₀²I)⁺ L_Fᵀ D, whose σ₀ → 0 limit is the
+    projector on the null space of M.
 
 The quantities the hyper-parameter updates need are returned with the mean
 and the variance and computed without cancellation where it matters: on the
@@ -510,16 +511,31 @@ class PosteriorEngine:
         sP = sigma[active]
         AP = sp.csr_array(A[:, active])
         LF = self._correlation_factor(active)
-        G = (AP.T @ AP).toarray()  # A_Pᵀ A_P
         B = LF * sP[:, None]  # D L_F
-        M = B.T @ G @ B  # Hᵀ H with H = A_P D L_F
-        M = 0.5 * (M + M.T)
-        lam, V = sla.eigh(M)
+        H = np.asarray(AP @ B)  # A_P D L_F, m × p
+        # M = HᵀH = V diag(λ) Vᵀ from the SVD of H, not eigh of the product: eigh of HᵀH
+        # has an absolute error eps·λ_max on every λ, which loses the small ones when the
+        # σ_k span many decades (measured on 8 × 8, one σ_k = 1e6 among ones, σ₀ = 1e-3:
+        # data residual 1.67 against 3e-6 for the cvxpy MAP); the SVD's error is
+        # eps·s_max on s = √λ.
+        if H.size:
+            Us, sv, Vt = sla.svd(H, full_matrices=False, lapack_driver="gesdd")
+        else:
+            Us, sv, Vt = np.zeros((m, 0)), np.zeros(0), np.zeros((0, sP.size))
+        order = np.argsort(sv)  # ascending, as eigh gave them
+        sv, V, Us = sv[order], Vt[order].T, Us[:, order]
+        if V.shape[1] < sP.size:  # p > m cannot happen here (p < m), kept for safety
+            V = np.hstack([sla.null_space(Vt).reshape(sP.size, -1), V])
+            Us = np.hstack([np.zeros((m, V.shape[1] - Us.shape[1])), Us])
+            sv = np.concatenate([np.zeros(V.shape[1] - sv.size), sv])
+        lam = sv**2
         lam_max = float(lam[-1]) if lam.size else 0.0
         keep = lam > PIVOT_FLOOR * lam_max if lam_max > 0 else np.zeros(lam.size, bool)
-        lam_k = np.where(keep, lam, 0.0)
+        # With σ₀ > 0, (M + σ₀²I) needs no floor: the λ below it enter as computed (to
+        # eps·s_max on s), where zeroing them would weigh their directions by 1/σ₀².
+        lam_k = lam if sigma0 > 0 else np.where(keep, lam, 0.0)
         hty = B.T @ (AP.T @ y)  # Hᵀ y
-        proj = V.T @ hty
+        proj = sv * (Us.T @ y)  # Vᵀ Hᵀ y
         if sigma0 > 0:
             f = 1.0 / (lam_k + sigma0**2)
             g = sigma0**2 * f  # eigenvalues of σ₀²(M + σ₀²I)⁻¹
@@ -537,7 +553,7 @@ class PosteriorEngine:
         gamma[active] = np.clip(1.0 - var[active] / s2, 0.0, 1.0)
         resid = y - AP @ mean[active]
         resid2 = float(resid @ resid)
-        explained = np.where(keep, lam_k / (lam_k + sigma0**2) if sigma0 > 0 else 1.0, 0.0)
+        explained = lam_k / (lam_k + sigma0**2) if sigma0 > 0 else np.where(keep, 1.0, 0.0)
         trace_asa = float(np.sum(lam_k * g))
         noise_dof = float(m - np.sum(explained))
         rank = int(keep.sum())

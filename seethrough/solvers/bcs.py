@@ -63,6 +63,7 @@ __all__ = [
     "InconsistentDataWarning",
     "PIVOT_FLOOR",
     "PRUNE",
+    "RUNAWAY",
     "UPDATES",
     "bcs",
     "posterior",
@@ -82,6 +83,16 @@ INCONSISTENT_RTOL = 1e-6
 """``posterior`` with σ₀ = 0 warns when ‖y − Φα̂‖ exceeds this fraction of ‖y‖ (rounding
 leaves ~1e-12 on consistent data whose dependent rays the pivot floor drops)."""
 
+
+RUNAWAY = 1e3
+"""A warning is given when max |α̂_k| · max |Φ_ik| exceeds this multiple of max |y_i|.
+
+No single cell of a map that the rays measure can add to one ray a thousand times the
+largest measurement unless neighbours cancel it: the σ_k of Eq. 15 have run away
+(measured on 24 × 24 cells of 0.1 m, 86 noisy rays, ζ = 0.2 m, σ₀ = 0.7 at the start:
+one σ_k grew to 8e9, relative pruning then removed all but 8 cells, and the run
+"converged" with |α̂| up to 3e9 dB/m against max |y| = 16 dB and ray weights ≤ 0.14 m;
+healthy runs stay within a factor of a few)."""
 
 GAMMA_FLOOR = 1e-10
 """update="fast": a cell with γ_k ≤ GAMMA_FLOOR (the data say nothing about it) keeps its σ_k."""
@@ -269,7 +280,9 @@ def bcs(
        where Σγ, the number of well-determined parameters, is taken for the
        correlated R (it equals Σ_k γ_k when S = I).
     3. Stop when max_k |log(σ_k^(τ+1)/σ_k^τ)| < ``tol`` (over the cells
-       still active, and no cell pruned in this iteration).  Otherwise,
+       still active, and no cell pruned in this iteration), with
+       |log(σ₀^(τ+1)/σ₀^τ)| counted among them once σ₀² is above the pivot
+       floor of C (below it the posterior does not depend on σ₀).  Otherwise,
        after ``max_iter`` iterations, ``status="max_iter"`` and a
        :class:`~seethrough.ConvergenceWarning`.
 
@@ -278,7 +291,9 @@ def bcs(
     σ_k other than pruning):
 
     * no R⁻¹: the Woodbury (m ≤ p) or cell-space form is used, never an
-      inverse of R or an explicit inverse of an ill-conditioned C;
+      inverse of R or an explicit inverse of an ill-conditioned C; the cell
+      form takes the eigenvalues of HᵀH from the SVD of H (accurate when the
+      σ_k span many decades) and, with σ₀ > 0, uses all of them;
     * pivot floor: C is factored by Cholesky over a numerically maximal set
       of rays — every pivot above ``PIVOT_FLOOR · max C_ii``, and every ray
       left out with a conditional variance given the kept ones at or below
@@ -296,6 +311,15 @@ def bcs(
       kept when m − Σγ = 0 (then ‖y − Φα̂‖ = 0 too: the noiseless limit 0/0);
     * numerical values that are not finite stop the loop with
       ``status="error"`` and the last finite posterior.
+
+    Warnings (``RuntimeWarning``) at the end of a run whose result is not what
+    its hyper-parameters suggest: σ₀ > 0 with σ₀² below the pivot floor and
+    rays left out that are not exact repeats (``info["floored_rays"]``: x is
+    the posterior given the kept rays, the σ₀ → 0 limit on the others, not
+    the posterior at σ₀, which ``formulations.bcs_map`` computes); σ_k that
+    ran away (``info["amplification"]`` = max|α̂|·max|Φ|/max|y| above
+    ``RUNAWAY``); no ray meeting a cell with σ_k > 0 (α̂ = 0, σ₀ takes the
+    data).
 
     σ₀ = 0 (the paper's noiseless setting, σ_init,comm = 0).  The posterior
     then interpolates the data: on the kept rays y − Φα̂ = σ₀²C⁻¹y = 0 and
@@ -405,6 +429,13 @@ def bcs(
         n_pruned += int(np.count_nonzero(pruned_now))
         both = (new > 0) & (sigma > 0)
         change = float(np.max(np.abs(np.log(new[both] / sigma[both])))) if both.any() else 0.0
+        # σ₀ is a hyper-parameter too: its change counts once σ₀² is above the pivot floor
+        # of C = σ₀²I + K (below it the posterior does not see σ₀).  Without this a run
+        # whose cells were all pruned stopped at σ₀ ≈ 4e-9 with σ₀'s next value 0.36.
+        floor0 = PIVOT_FLOOR * max(engine._max_prior_diag(sigma), s0**2)
+        if max(s0, s0_new) ** 2 > floor0:
+            change = max(change, math.inf if min(s0, s0_new) == 0 else
+                         abs(math.log(s0_new / s0)))
         rows.append({"iteration": it, "log_evidence": post.log_evidence, "sigma0": s0,
                      "max_log_change": change, "n_active": int(np.count_nonzero(sigma > 0)),
                      "rank": post.rank, "form": post.form})
@@ -433,9 +464,37 @@ def bcs(
                            solve_time=time.perf_counter() - t0, solver=name, history=history,
                            info=info, variance=nan.copy(), sigma0=s0,
                            sigma=_embed(sigma, g, unknown))
+    y_top = float(np.abs(engine.y).max(initial=0.0))
+    a_top = float(abs(engine.A).max()) if engine.A.nnz else 0.0
+    info["amplification"] = (float(np.abs(post.mean).max(initial=0.0)) * a_top / y_top
+                             if y_top > 0 else 0.0)
+    if info["amplification"] > RUNAWAY:
+        warnings.warn(f"{name}: the σ updates have run away: max |α̂| = "
+                      f"{float(np.abs(post.mean).max(initial=0.0)):.3g} makes one cell add "
+                      f"{info['amplification']:.3g} times the largest |y| to a ray (largest "
+                      f"σ_k {float(used_sigma.max(initial=0.0)):.3g}); x is not a usable map "
+                      "(try update='fast', a smaller zeta or fewer iterations)",
+                      RuntimeWarning, stacklevel=3)
+    support = engine._row_support(used_sigma) if m else np.zeros(0, dtype=bool)
+    live = int(np.count_nonzero(support))
+    # Rays the pivot floor left out, other than exact repeats of kept rays (a repeat
+    # adds only the noise it averages, which σ₀² below the floor does not resolve).
+    floored = (max(live - int(np.count_nonzero(support & engine._repeat)) - post.rank, 0)
+               if post.form == "measurement" else 0)
+    info["floored_rays"] = floored
     if status == MAX_ITER:
         warn_not_converged(name, max_iter, f"max |log σ ratio| = {change:.3g} ≥ tol = {tol:g}",
                            stacklevel=4)  # through the single_threaded wrapper
+    if live == 0 and np.any(engine.y != 0):
+        warnings.warn(f"{name}: no ray meets a cell with σ_k > 0 (every such cell pruned or "
+                      f"fixed): α̂ = 0 and σ₀ = {used_s0:.3g} takes all of the data",
+                      RuntimeWarning, stacklevel=3)
+    elif used_s0 > 0 and floored > 0:
+        warnings.warn(f"{name}: σ₀² = {used_s0**2:.3g} is below the pivot floor of C = σ₀²I + "
+                      f"ΦRΦᵀ, so {floored} of {live} rays are treated as exact (the σ₀ → 0 "
+                      "limit on them, see PIVOT_FLOOR): x and variance are the posterior "
+                      "given the others, not the posterior at this σ₀ "
+                      "(formulations.bcs_map computes that)", RuntimeWarning, stacklevel=3)
     elif status == ERROR:
         warnings.warn(f"{name}: non-finite hyper-parameters after iteration {len(rows)}; "
                       "returning the last finite posterior (status='error')",
