@@ -877,6 +877,47 @@ def _wireless_stage(
     return info
 
 
+def _link_names(wl: dict[str, Any], rows: np.ndarray) -> str:
+    """``"file.csv lines 3, 7, ..."`` (or ``"measurements 0, 4, ..."``) for rows of the links."""
+    frame = wl.get("frame")
+    shown = rows[:5]
+    more = ", ..." if rows.size > 5 else ""
+    lines = None if frame is None else frame.attrs.get("lines")
+    if lines is not None and len(lines) == len(frame):
+        where = frame.attrs.get("source", "the measurements")
+        return f"{where} lines {', '.join(str(int(lines[i])) for i in shown)}{more}"
+    return f"measurements {', '.join(str(int(i)) for i in shown)}{more}"
+
+
+def _check_rays_cross(A: Any, grid: Grid, wl: dict[str, Any]) -> None:
+    """Links whose segment misses the grid: an error if all do; measured ones are named."""
+    import warnings
+
+    missed = np.flatnonzero(np.diff(sp.csr_array(A).indptr) == 0)
+    if missed.size == 0:
+        return
+    x0, x1, y0, y1 = grid.extent
+    box = f"x {x0:g} to {x1:g}, y {y0:g} to {y1:g}"
+    if missed.size == A.shape[0]:
+        msg = (f"wireless: none of the {A.shape[0]} links crosses the grid ({box} m): the "
+               "TX/RX positions and the grid (origin, resolution) do not match")
+        raise ValueError(msg)
+    if wl.get("frame") is None:
+        return  # simulated links clipped past a corner: the sampler's choice, not an error
+    warnings.warn(f"wireless: {missed.size} of {A.shape[0]} links miss the grid ({box} m) and "
+                  f"carry no information: {_link_names(wl, missed)}", UserWarning, stacklevel=3)
+
+
+def _check_solved(r: Any, method: str, kind: str) -> None:
+    """A map that failed (status error / infeasible, or not finite) stops the run: no output."""
+    sol = r.solution
+    if sol.status in ("error", "infeasible") or not np.isfinite(np.asarray(r.x, float)).all():
+        why = sol.info.get("message", "") if isinstance(sol.info, dict) else ""
+        msg = (f"{method} {kind}: the solver returned status {sol.status!r}"
+               f"{': ' + why if why else ''}; no map is written")
+        raise ValueError(msg)
+
+
 def _apriori_sigma0(sc: Any, grid: Grid, m: int, route: Any, K: float, eta: float,
                     seed: np.random.SeedSequence) -> float:
     """σ_init,comm from a-priori measurements (Sec. VIII, Fig. 2), in simulation.
@@ -960,6 +1001,7 @@ def compute_scenario(scenario: Any, *, progress: bool = False) -> ScenarioResult
 
     A = ray_matrix(grid, wl["tx"], wl["rx"])
     m = A.shape[0]
+    _check_rays_cross(A, grid, wl)
     timings["wireless"] = time.perf_counter() - t
     say(f"wireless: {m} measurements ({100.0 * m / grid.n:.1f}% of the map)")
 
@@ -1018,6 +1060,7 @@ def compute_scenario(scenario: Any, *, progress: bool = False) -> ScenarioResult
                                norm=tv_cfg["norm"], boundary=tv_cfg["boundary"],
                                nonneg=tv_cfg["nonneg"], max_iter=tv_cfg["max_iter"],
                                tol=tv_cfg["tol"])
+            _check_solved(r, method, kind)
             results[r.label] = r
             timings[r.label] = float(sum(r.timings.values()))
             say(f"{method} {kind}: {r.solution.status} after {r.solution.n_iter} iterations "

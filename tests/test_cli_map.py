@@ -127,3 +127,31 @@ def test_demo_claim_and_table(tmp_path: Path, capsys) -> None:
     m, n_u = summary["measurements"], summary["partition"]["unknown"]
     assert m == round(0.18 * n_u)
     assert (out / "figure.png").exists()
+
+
+def test_links_that_miss_the_grid(tmp_path: Path, capsys) -> None:
+    """All links off the grid (an origin mismatch): an error and no output; some off: named."""
+    meas, base = tmp_path / "m.csv", tmp_path / "b.csv"
+    assert main(["simulate", "--map", "two_blocks", "--shape", "12", "12", "--resolution",
+                 "0.2", "--count", "30", "--sigma0", "0.5", "--alpha", "20", "--seed", "3",
+                 "--out", str(meas), "--baseline", str(base)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "off"
+    assert main(["map", "--measurements", str(meas), "--baseline", str(base), "--grid",
+                 "12,12,0.2,50,50", "--method", "tv", "--sigma0", "0.5", "--out", str(out),
+                 "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "none of the 30 links crosses the grid (x 50 to 52.4, y 50 to 52.4 m)" in err
+    assert not out.exists() and not list(tmp_path.glob(".off*"))
+    # One link far outside, measured like the others: named by its file line (2 = the
+    # first data line), and the run goes on.
+    far = pd.read_csv(meas)
+    far.loc[0, ["tx_x", "tx_y", "rx_x", "rx_y"]] = [100.0, 100.0, 200.0, 200.0]
+    far.to_csv(meas, index=False)
+    b = pd.read_csv(base)
+    b.loc[0, ["tx_x", "tx_y", "rx_x", "rx_y"]] = [100.0, 100.0, 200.0, 200.0]
+    b.to_csv(base, index=False)
+    with pytest.warns(UserWarning, match=r"of 30 links miss the grid .*m\.csv lines 2\b"):
+        assert main(["map", "--measurements", str(meas), "--baseline", str(base), "--grid",
+                     "12,12,0.2", "--method", "tv", "--sigma0", "0.5",
+                     "--out", str(tmp_path / "ok"), "--quiet"]) == 0
