@@ -26,26 +26,27 @@ def _umask() -> int:
 
 
 def check_target(target: str | os.PathLike[str], *, force: bool = False,
-                 kind: str = "file") -> Path:
+                 kind: str = "file", name: str = "output path") -> Path:
     """The output path ``target`` as a Path, once it is known to be writable as ``kind``.
 
-    Raises ``ValueError`` for an empty name, ``.`` or ``..``, a parent that is an
-    existing file, or (``kind="file"``) a target that is an existing folder;
-    ``FileExistsError`` when it exists and ``force`` is false.
+    Raises ``ValueError`` (naming ``name``, e.g. the command-line option) for an
+    empty name, ``.`` or ``..``, a parent that is an existing file, or
+    (``kind="file"``) a target that is an existing folder; ``FileExistsError``
+    when it exists and ``force`` is false.
     """
     raw = os.fspath(target)
     path = Path(raw)
     if not raw.strip() or path.name in ("", ".", "..") or raw.endswith(("/.", "/..")):
-        msg = f"output path: expected a file or folder name, got {raw!r}"
+        msg = f"{name}: expected a file or folder name, got {raw!r}"
         raise ValueError(msg)
     for parent in (path.parent, *path.parent.parents):
         if parent.exists():
             if not parent.is_dir():
-                msg = f"output path {raw}: {parent} is a file, not a folder"
+                msg = f"{name} {raw}: {parent} is a file, not a folder"
                 raise ValueError(msg)
             break
     if kind == "file" and path.is_dir():
-        msg = f"output path {raw}: expected a file, but it is an existing folder"
+        msg = f"{name} {raw}: expected a file, but it is an existing folder"
         raise ValueError(msg)
     if path.exists() and not force:
         msg = (f"{path} already exists; pass force=True (--force on the command line) "

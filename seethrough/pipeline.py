@@ -1252,16 +1252,14 @@ def run_scenario(
     -------
     ScenarioResult
     """
-    from seethrough.outputs import atomic_dir
+    from seethrough.outputs import atomic_dir, check_target
     from seethrough.scenario import Scenario, load_scenario
 
     sc = (scenario_or_path if isinstance(scenario_or_path, Scenario)
           else load_scenario(scenario_or_path if isinstance(scenario_or_path, Mapping)
                              else Path(scenario_or_path)))
-    target = None if out is None else Path(out)
-    if target is not None and target.exists() and not force:
-        msg = f"{target} already exists; pass --force (force=True) to replace it"
-        raise FileExistsError(msg)
+    target = None if out is None else check_target(out, force=force, kind="folder",
+                                                    name="out")
     res = compute_scenario(sc, progress=progress)
     if target is None:
         return res

@@ -175,7 +175,6 @@ def _figure(path, truth, grid, free, occupied, poses, title: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import os
 
     import numpy as np
 
@@ -187,12 +186,10 @@ def run(args: argparse.Namespace) -> int:
         poses_along,
         simulate_scans,
     )
-    from seethrough.outputs import atomic_dir
+    from seethrough.outputs import atomic_dir, check_target
     from seethrough.rosmap import log_odds_to_occupancy, write_ros_map
 
-    if os.path.exists(args.out) and not args.force:
-        msg = f"{args.out} already exists; pass --force to replace it"
-        raise FileExistsError(msg)
+    check_target(args.out, force=args.force, kind="folder", name="--out")
     check_scalar("--step", args.step, low=0.0, low_inclusive=False)
     psi_th = check_scalar("--psi-th", args.psi_th, low=0.0, low_inclusive=False)
     truth, grid = _truth_and_grid(args)

@@ -169,15 +169,11 @@ def run(args: argparse.Namespace) -> int:
     from seethrough.defaults import SIGMA0_INIT_REAL, SIGMA_CELL_INIT, TAU_MAX_NOISY, ZETA
     from seethrough.grid import Grid
     from seethrough.measurements import read_measurements, to_arrays
-    from seethrough.outputs import atomic_file
+    from seethrough.outputs import atomic_file, check_target
     from seethrough.planning import plan_next
 
-    if args.json and not args.force:
-        import os
-
-        if os.path.exists(args.json):
-            msg = f"{args.json} already exists; pass --force to replace it"
-            raise FileExistsError(msg)
+    if args.json:
+        check_target(args.json, force=args.force, name="--json")
     k = int(check_scalar("--k", args.k, low=1, integer=True))
     if (args.scenario is None) == (args.grid is None):
         fail("--scenario, --grid", "exactly one of --scenario and --grid",

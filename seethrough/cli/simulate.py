@@ -87,10 +87,10 @@ def run(args: argparse.Namespace) -> int:
     if args.baseline and os.path.abspath(args.baseline) == os.path.abspath(args.out):
         fail("--baseline", "a file different from --out", args.baseline)
     # Refuse before simulating, so that no file is half replaced.
-    for target in targets:
-        if os.path.exists(target) and not args.force:
-            msg = f"{target} already exists; pass --force to replace it"
-            raise FileExistsError(msg)
+    from seethrough.outputs import check_target
+
+    for target, option in zip(targets, ("--out", "--baseline"), strict=False):
+        check_target(target, force=args.force, name=option)
     if args.map not in BUILTIN_MAPS and args.shape is not None:
         fail("--shape", "no --shape with a map file (the file gives the shape)", args.shape)
     truth = map_from_spec(args.map, tuple(args.shape) if args.shape else (64, 64))
