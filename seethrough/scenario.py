@@ -173,6 +173,13 @@ def _number(
     *, low: float | None = None, high: float | None = None, strict_low: bool = False
 ) -> Callable[[Any, str, _Context], float]:
     def parse(value: Any, path: str, ctx: _Context) -> float:
+        if isinstance(value, str):
+            # PyYAML (YAML 1.1) reads 1e-1 (no dot) as a string; YAML 1.2 and users read
+            # a number.
+            try:
+                value = float(value)
+            except ValueError:
+                ctx.fail(path, "a number", value)
         if isinstance(value, bool) or not isinstance(value, int | float):
             ctx.fail(path, "a number", value)
         v = float(value)
@@ -260,8 +267,8 @@ def _waypoints(value: Any, path: str, ctx: _Context) -> str | list[tuple[float, 
     if isinstance(value, str):
         ctx.fail(path, "'perimeter' or a list of points [[x, y], ...]", value)
     pts = _points(value, path, ctx)
-    if len(pts) < 1:
-        ctx.fail(path, "at least one point", value)
+    if len(set(pts)) < 2:
+        ctx.fail(path, "at least two distinct points (a route to drive)", value)
     return pts
 
 
@@ -428,7 +435,7 @@ _BCS = {
     "zeta": _Field(_auto_or(_number(low=0.0, strict_low=True)), "auto"),
     "sigma0": _Field(_auto_or(_number(low=0.0)), "auto"),
     "sigma_cell": _Field(_number(low=0.0, strict_low=True), SIGMA_CELL_INIT),
-    "update": _Field(_string, "em"),
+    "update": _Field(_choice("em", "fast"), "em"),
     "max_iter": _Field(_integer(low=1), TAU_MAX_NOISY),
     "tol": _Field(_number(low=0.0, strict_low=True), EM_TOL),
     "stopping": _Field(_choice("holdout", "tol"), "holdout"),
@@ -658,12 +665,17 @@ def _check_laser(sc: dict[str, Any], grid: Grid, has_truth: bool, ctx: _Context)
         except (ValueError, OSError) as exc:
             msg = f"{ctx.where('laser.path')}: {exc}"
             raise ScenarioError(msg, field="laser.path") from exc
-        if occ.shape != grid.shape or not math.isclose(rgrid.resolution, grid.resolution,
-                                                       rel_tol=1e-6):
+        tol = 1e-6 * grid.resolution  # the YAML's decimal origin, not a shift of a cell
+        if (occ.shape != grid.shape
+                or not math.isclose(rgrid.resolution, grid.resolution, rel_tol=1e-6)
+                or any(abs(a - b) > tol for a, b in zip(rgrid.origin, grid.origin,
+                                                        strict=True))):
             ctx.fail(
                 "laser.path",
-                f"a ROS map of shape {grid.shape} and resolution {grid.resolution:g} (the grid)",
-                f"shape {occ.shape}, resolution {rgrid.resolution:g}",
+                f"a ROS map of shape {grid.shape}, resolution {grid.resolution:g} and origin "
+                f"[{grid.origin[0]:g}, {grid.origin[1]:g}] (the grid)",
+                f"shape {occ.shape}, resolution {rgrid.resolution:g}, origin "
+                f"[{rgrid.origin[0]:g}, {rgrid.origin[1]:g}]",
             )
 
 

@@ -123,6 +123,42 @@ def test_inconsistent_sizes_are_refused(tmp_path: Path) -> None:
         load_scenario(_write(tmp_path, data))
 
 
+def test_ros_laser_map_must_sit_on_the_grid(tmp_path: Path) -> None:
+    """Same shape and resolution but another origin would fuse the laser map cells off."""
+    from seethrough.grid import Grid
+    from seethrough.rosmap import write_ros_map
+
+    occ = np.zeros((16, 16), dtype=np.int8)
+    write_ros_map(tmp_path / "on.yaml", occ, Grid((16, 16), 0.1))
+    write_ros_map(tmp_path / "off.yaml", occ, Grid((16, 16), 0.1, origin=(0.5, 0.0)))
+    data = _base()
+    data["laser"] = {"source": "ros", "path": "on.yaml"}
+    load_scenario(_write(tmp_path, data))
+    data["laser"] = {"source": "ros", "path": "off.yaml"}
+    with pytest.raises(ScenarioError, match=r"laser\.path: expected a ROS map of shape "
+                       r"\(16, 16\), resolution 0\.1 and origin \[0, 0\] \(the grid\), got "
+                       r"'shape \(16, 16\), resolution 0\.1, origin \[0\.5, 0\]'"):
+        load_scenario(_write(tmp_path, data))
+
+
+def test_update_rule_route_and_exponent_numbers_are_checked_up_front(tmp_path: Path) -> None:
+    data = _base()
+    data["method"] = {"name": "bcs", "bcs": {"update": "foo"}}
+    with pytest.raises(ScenarioError, match=r"method\.bcs\.update: expected one of 'em', "
+                       r"'fast', got 'foo'"):
+        load_scenario(_write(tmp_path, data))
+    data = _base()
+    data["laser"] = {"source": "simulate", "waypoints": [[0.1, 0.1], [0.1, 0.1]]}
+    with pytest.raises(ScenarioError, match=r"laser\.waypoints: expected at least two "
+                       "distinct points"):
+        load_scenario(_write(tmp_path, data))
+    # PyYAML reads 1e-1 (no dot) as a string: it is still the number 0.1.
+    path = tmp_path / "sc.yaml"
+    path.write_text(yaml.safe_dump(_base(), sort_keys=False).replace("resolution: 0.1",
+                                                                     "resolution: 1e-1"))
+    assert load_scenario(path).grid.resolution == 0.1
+
+
 def test_source_specific_keys(tmp_path: Path) -> None:
     data = _base()
     data["laser"] = {"source": "none", "step": 0.2}
