@@ -222,12 +222,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--resume", action="store_true")
     parser.add_argument("--reports", default="reports")
     parser.add_argument("--notes", default="", help="text added to the report")
+    parser.add_argument("--force", action="store_true", help="replace an existing report")
     args = parser.parse_args(argv)
     df = run_experiment(EXPERIMENT, trials=args.trials, jobs=args.jobs, out=args.out,
                         resume=args.resume, quick=args.quick)
     cmd = "python -m experiments.adaptive" + (f" --trials {args.trials}" if args.trials else "")
     cmd += f" --jobs {args.jobs}" + (" --quick" if args.quick else "")
-    md = write_report(EXPERIMENT, df, out_dir=args.reports, command=cmd, notes=args.notes)
+    md = write_report(EXPERIMENT, df, out_dir=args.reports, command=cmd, notes=args.notes,
+                      force=args.force)
     print(md)
     return 0
 

@@ -4,7 +4,7 @@ A report has the summary table (mean, median and a 95 % interval over
 trials for every metric and group), the figures the experiment draws, the
 parameters, the package versions and the date.  ``reports/README.md``
 indexes every report present.  Files are written to temporary names and
-renamed.
+renamed; an existing report is replaced only when asked (``force``).
 """
 
 from __future__ import annotations
@@ -12,6 +12,8 @@ from __future__ import annotations
 import datetime as _dt
 import importlib.metadata
 import os
+import shutil
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -97,14 +99,43 @@ def write_report(
     out_dir: str | os.PathLike[str] = "reports",
     command: str | None = None,
     notes: str = "",
+    force: bool = False,
 ) -> Path:
     """Write ``out_dir/NAME.md`` (+ ``NAME.csv``, ``NAME_summary.csv``, PNGs).
+
+    Everything is made in a temporary folder beside the report and moved into
+    place at the end, so a failure leaves the previous report as it was.  An
+    existing ``NAME.md`` is replaced only with ``force=True``.  ``df`` must
+    have the experiment's grid columns and metrics (``ValueError`` naming the
+    missing ones).
 
     Returns the path of the Markdown file.
     """
     exp = get(experiment) if isinstance(experiment, str) else experiment
     out = Path(out_dir)
+    md = out / f"{exp.name}.md"
+    if md.exists() and not force:
+        msg = f"{md} already exists; pass force=True (--force) to replace the report"
+        raise FileExistsError(msg)
+    missing = [c for c in (*exp.group_by, *exp.metrics) if c not in df.columns]
+    if missing:
+        msg = (f"results: expected the columns of experiment {exp.name!r} "
+               f"({', '.join(map(str, missing))} missing), got {', '.join(map(str, df.columns))}")
+        raise ValueError(msg)
     out.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{exp.name}.", suffix=".tmp", dir=out))
+    try:
+        _write_report_files(exp, df, staging, command=command, notes=notes)
+        for f in sorted(staging.iterdir()):
+            os.replace(f, out / f.name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    write_index(out)
+    return md
+
+
+def _write_report_files(exp: Experiment, df: pd.DataFrame, out: Path, *, command: str | None,
+                        notes: str) -> None:
     metrics = list(exp.metrics) or [c for c in df.columns if df[c].dtype.kind in "fi"
                                     and c not in ("trial", "seed")]
     summary = summarise(df, exp.group_by, metrics)
@@ -140,10 +171,7 @@ def write_report(
     lines += ["", "## Package versions", "", *(f"- {k} {v}" for k, v in versions().items())]
     lines += ["", f"Raw table: [{exp.name}.csv]({exp.name}.csv); summary: "
                   f"[{exp.name}_summary.csv]({exp.name}_summary.csv)", ""]
-    md = out / f"{exp.name}.md"
-    _write_text(md, "\n".join(lines))
-    write_index(out)
-    return md
+    _write_text(out / f"{exp.name}.md", "\n".join(lines))
 
 
 def write_index(out_dir: str | os.PathLike[str] = "reports") -> Path:

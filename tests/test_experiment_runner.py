@@ -157,6 +157,17 @@ def test_cli_experiment_and_report(tmp_path) -> None:
     assert main(["report", NAME, "--results-root", str(tmp_path / "results"), "--out",
                  str(tmp_path / "reports")]) == 0
     assert (tmp_path / "reports" / f"{NAME}.md").exists()
+    report_args = ["report", NAME, "--results-root", str(tmp_path / "results"), "--out",
+                   str(tmp_path / "reports")]
+    before = (tmp_path / "reports" / f"{NAME}.md").read_text()
+    assert main(report_args) == 2  # an existing report is replaced only with --force
+    assert main([*report_args, "--force"]) == 0
+    # A table without the experiment's columns: refused, naming the file; nothing written.
+    (out / RESULTS_NAME).write_text("a,b\n1,2\n")
+    (tmp_path / "reports" / f"{NAME}.md").write_text(before)
+    assert main([*report_args, "--force"]) == 2
+    assert (tmp_path / "reports" / f"{NAME}.md").read_text() == before
+    assert not list((tmp_path / "reports").glob(".*"))
     assert main(["experiment", "no_such_experiment", "--quick"]) == 2
 
 

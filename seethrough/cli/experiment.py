@@ -34,7 +34,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="Dask scheduler address, e.g. tcp://HOST:8786 (instead of --jobs)")
     p.add_argument("--out", default=None, help="results folder (default: results/NAME)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run")
-    p.add_argument("--force", action="store_true", help="replace existing results")
+    p.add_argument("--force", action="store_true",
+                   help="replace existing results (and, with --report, the report)")
     p.add_argument("--quick", action="store_true", help="small grid for a quick check (CI)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--report", action="store_true",
@@ -61,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
     if args.report:
         from experiments.report import write_report
 
-        md = write_report(args.name, df, command=" ".join(["seethrough", *sys.argv[1:]]))
+        md = write_report(args.name, df, command=" ".join(["seethrough", *sys.argv[1:]]),
+                          force=args.force)
         print(f"report: {md}", file=sys.stderr)
     return 0

@@ -25,6 +25,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--results-root", default="results",
                    help="folder holding NAME/results.csv (default: results)")
     p.add_argument("--out", default="reports", help="report folder (default: reports)")
+    p.add_argument("--force", action="store_true", help="replace existing reports")
     p.set_defaults(func=run)
 
 
@@ -45,6 +46,15 @@ def run(args: argparse.Namespace) -> int:
         if not path.exists():
             msg = f"{path}: no results for experiment {name!r}; run `seethrough experiment {name}`"
             raise FileNotFoundError(msg)
-        md = write_report(name, pd.read_csv(path), out_dir=args.out)
+        try:
+            df = pd.read_csv(path)
+        except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError) as exc:
+            msg = f"{path}: not a results table ({exc})"
+            raise ValueError(msg) from exc
+        try:
+            md = write_report(name, df, out_dir=args.out, force=args.force)
+        except ValueError as exc:
+            msg = f"{path}: {exc}"
+            raise ValueError(msg) from exc
         print(f"wrote {md}", file=sys.stderr)
     return 0
