@@ -120,7 +120,7 @@ def path_loss(distance: Any, *, K: float = PATH_LOSS_K, eta: float = PATH_LOSS_E
     """
     d = _check_distance(distance)
     K = check_scalar("K", K)
-    eta = check_scalar("eta", eta)
+    eta = check_scalar("eta", eta, low=0.0, low_inclusive=False)
     return K - 10.0 * eta * np.log10(d)
 
 
@@ -379,9 +379,12 @@ def center_with_baseline(
         else:
             values = [f"{float(meas[c].iloc[i]):g}" for c in cols]
         link = ", ".join(f"{c}={v}" for c, v in zip(cols, values, strict=True))
+        lines = measurements.attrs.get("lines")
+        where = (f"{measurements.attrs.get('source', 'measurements')}, line {lines[i]}"
+                 if lines is not None and len(lines) == len(meas) else f"row {i}")
         msg = (
             f"measurements: expected a baseline measurement on every link, got none for "
-            f"row {i} ({link}); {missing.size} row(s) unmatched in all"
+            f"{where} ({link}); {missing.size} row(s) unmatched in all"
         )
         raise ValueError(msg)
     return y_ref - meas["rssi"].to_numpy(dtype=float)

@@ -189,6 +189,13 @@ def read_measurements(path: str | os.PathLike[str]) -> pd.DataFrame:
             data[name] = _maybe_integer_ids(raw)
         else:
             data[name] = _maybe_numbers(raw)
+    same = (data["tx_x"] == data["rx_x"]) & (data["tx_y"] == data["rx_y"])
+    if same.any():
+        i = int(np.flatnonzero(same)[0])
+        msg = (f"{where}, line {lines[i]}: expected distinct TX and RX positions (the path "
+               f"loss of Eq. 1 is undefined at distance 0), got both at "
+               f"({float(data['tx_x'][i]):g}, {float(data['tx_y'][i]):g})")
+        raise ValueError(msg)
     df = pd.DataFrame(data, columns=header)
     df.attrs["lines"] = lines
     df.attrs["source"] = where

@@ -86,6 +86,18 @@ def test_simulate_bad_arguments(tmp_path: Path, capsys: pytest.CaptureFixture) -
     with pytest.raises(SystemExit) as exc:
         main(["simulate", "--rate", "5", "--count", "3", "--out", out])
     assert exc.value.code == 2
+    capsys.readouterr()
+    for option, value, expected in (("--seed", "-1", "a whole number >= 0"),
+                                    ("--seed", "1.5", "a whole number >= 0"),
+                                    ("--eta", "-2", "a finite number > 0"),
+                                    ("--eta", "nan", "a finite number > 0")):
+        with pytest.raises(SystemExit) as exc:
+            main(["simulate", option, value, "--out", out])
+        assert exc.value.code == 2
+        assert f"argument {option}: expected {expected}, got '{value}'" in capsys.readouterr().err
+    assert main(["simulate", "--shape", "1", "1", "--out", out]) == 2
+    assert "(the default rate; give --count or a larger --rate), got 15" in capsys.readouterr().err
+    assert not Path(out).exists()
 
 
 def test_simulate_help_has_examples(capsys: pytest.CaptureFixture) -> None:

@@ -134,3 +134,19 @@ def test_measurement_frame_checks_lengths() -> None:
         ms.measurement_frame([[0, 0], [1, 1]], [[1, 0], [2, 2]], [-40.0])
     with pytest.raises(ValueError, match=r"rx: expected an array of shape \(2, 2\)"):
         ms.measurement_frame([[0, 0], [1, 1]], [[1, 0]], [-40.0, -41.0])
+
+
+def test_file_errors_found_after_reading_name_the_line(tmp_path: Path) -> None:
+    from seethrough.channel import center_with_baseline
+
+    path = tmp_path / "m.csv"
+    path.write_text("tx_x,tx_y,rx_x,rx_y,rssi\n0,0,1,1,-40\n2,3,2,3,-41\n")
+    with pytest.raises(ValueError, match=r"m\.csv, line 3: expected distinct TX and RX "
+                       r"positions .* got both at \(2, 3\)"):
+        ms.read_measurements(path)
+    path.write_text("tx_x,tx_y,rx_x,rx_y,rssi\n0,0,1,1,-40\n0,0,2,1,-41\n")
+    base = tmp_path / "b.csv"
+    base.write_text("tx_x,tx_y,rx_x,rx_y,rssi\n1,1,0,0,-30\n")  # the first link, reversed
+    with pytest.raises(ValueError, match=r"none for .*m\.csv, line 3 \(tx_x=0, tx_y=0, "
+                       r"rx_x=2, rx_y=1\); 1 row\(s\) unmatched"):
+        center_with_baseline(ms.read_measurements(path), ms.read_measurements(base))

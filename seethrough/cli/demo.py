@@ -24,6 +24,8 @@ import argparse
 import sys
 from typing import Any
 
+from seethrough.cli._types import seed
+
 DEMO_SHAPE = (48, 48)
 DEMO_RESOLUTION = 0.1
 """Cell side, metres (grid 4.8 m × 4.8 m; the laser's 5.6 m range spans it)."""
@@ -88,8 +90,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="the paper's Fig. 13: laser + wireless see-through mapping, simulated",
         description=(
             "Simulate the experiment of Fig. 13: laser occupancy grid from outside the "
-            "structure and through its entrance, 18%% random wireless measurements of the "
-            "unknown part, and the six maps (truth, laser only, wireless-only BCS and TV, "
+            "structure and through its entrance, random wireless measurements (18 % of the "
+            "unknown part), and the six maps (truth, laser only, wireless-only BCS and TV, "
             "integrated BCS and TV) with their errors."
         ),
         epilog=EPILOG,
@@ -97,7 +99,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="demo-out", help="output folder (default: demo-out)")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    p.add_argument("--seed", type=seed, default=0, help="random seed (default: 0)")
     p.add_argument("--slam", action="store_true",
                    help="map with unknown poses: drifting odometry + particle-filter SLAM")
     p.add_argument("--particles", type=int, default=30,

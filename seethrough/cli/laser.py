@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from seethrough.cli._types import seed
 from seethrough.defaults import LASER_KEEP_DEG, LASER_RANGE_MAX, PSI_TH
 
 FIG13_ENTRANCE = ((11.5 / 16, 1.5 / 16), (11.5 / 16, 5 / 16), (4 / 16, 5 / 16),
@@ -82,7 +83,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="range noise standard deviation, metres (default: 0.01)")
     p.add_argument("--psi-th", type=float, default=PSI_TH,
                    help=f"log-odds threshold of the partition (default: {PSI_TH:g})")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    p.add_argument("--seed", type=seed, default=0, help="random seed (default: 0)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.set_defaults(func=run)

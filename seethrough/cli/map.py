@@ -18,6 +18,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from seethrough.cli._types import positive
+
 EPILOG = """examples:
   seethrough map scenario.yaml --out run1
   seethrough map --measurements meas.csv --baseline empty.csv --grid 48,48,0.1 \\
@@ -61,7 +63,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                       help="line-of-sight links to fit the path loss K, eta")
     real.add_argument("--K", type=float, default=None, dest="K",
                       help="path-loss constant K, dBm at 1 m (with --eta)")
-    real.add_argument("--eta", type=float, default=None, help="path-loss exponent")
+    real.add_argument("--eta", type=positive, default=None, help="path-loss exponent")
     real.add_argument("--grid", default=None, metavar="NY,NX,RES[,X0,Y0]",
                       help="grid shape, cell size (m) and lower-left corner (m)")
     real.add_argument("--laser-map", default=None, metavar="MAP.yaml",

@@ -8,6 +8,8 @@ import math
 import sys
 from typing import Any
 
+from seethrough.cli._types import positive, seed
+
 EPILOG = """examples:
   # 5 next pairs by the variance rule (Eq. 21) on a 64x64 grid of 1 m cells:
   seethrough plan --grid 64,64,1 --measurements meas.csv --K -30 --eta 2 --sigma0 0 --k 5
@@ -73,7 +75,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                       help="empty-scene measurements of the same links (centring)")
     meas.add_argument("--K", type=float, default=None, dest="K",
                       help="path-loss constant, dBm at 1 m (centring)")
-    meas.add_argument("--eta", type=float, default=None, help="path-loss exponent")
+    meas.add_argument("--eta", type=positive, default=None, help="path-loss exponent")
     rule = p.add_argument_group("rule")
     rule.add_argument("--rule", choices=("variance", "adhoc", "random"), default="variance",
                       help="selection rule (default: variance)")
@@ -97,7 +99,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                       help="current positions of robots 1 and 2 (default: last measurement)")
     rule.add_argument("--allow-repeats", action="store_true",
                       help="allow pairs already measured")
-    rule.add_argument("--seed", type=int, default=0, help="seed of the random rule")
+    rule.add_argument("--seed", type=seed, default=0, help="seed of the random rule")
     out = p.add_argument_group("output")
     out.add_argument("--json", default=None, metavar="OUT.json", help="write the pairs as JSON")
     out.add_argument("--force", action="store_true", help="replace an existing --json file")
@@ -189,7 +191,12 @@ def run(args: argparse.Namespace) -> int:
         route = sampling.square_route(grid, margin=args.margin, **kw)
     zero = cfg.get("zero")
     if args.zero is not None:
-        zero = check_mask("--zero", np.load(args.zero, allow_pickle=False), grid.shape)
+        try:
+            arr = np.load(args.zero, allow_pickle=False)
+        except (ValueError, OSError) as exc:
+            msg = f"--zero: cannot read {args.zero} as a .npy mask ({exc})"
+            raise ValueError(msg) from None
+        zero = check_mask("--zero", arr, grid.shape)
     if "tx" in cfg:
         tx, rx, y = cfg["tx"], cfg["rx"], cfg["y"]
     elif args.measurements is not None:

@@ -6,6 +6,7 @@ import argparse
 import os
 import sys
 
+from seethrough.cli._types import positive, seed
 from seethrough.defaults import PATH_LOSS_ETA, PATH_LOSS_K
 
 DEFAULT_RATE = 15.0
@@ -63,9 +64,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="decay coefficient of obstacle cells, dB per metre (default: 1.0)")
     p.add_argument("--K", type=float, default=PATH_LOSS_K, dest="K",
                    help=f"path-loss constant, dBm at 1 m (default: {PATH_LOSS_K:g})")
-    p.add_argument("--eta", type=float, default=PATH_LOSS_ETA,
+    p.add_argument("--eta", type=positive, default=PATH_LOSS_ETA,
                    help=f"path-loss exponent (default: {PATH_LOSS_ETA:g})")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    p.add_argument("--seed", type=seed, default=0, help="random seed (default: 0)")
     p.add_argument("--out", required=True, metavar="OUT.csv", help="measurement file to write")
     p.add_argument("--baseline", default=None, metavar="OUT.csv",
                    help="also write the empty-scene measurements of the same links")
@@ -91,6 +92,10 @@ def run(args: argparse.Namespace) -> int:
 
     for target, option in zip(targets, ("--out", "--baseline"), strict=False):
         check_target(target, force=args.force, name=option)
+    if args.map not in BUILTIN_MAPS and args.shape is not None and not os.path.exists(args.map):
+        # (without --shape, reading the map names the missing file)
+        fail("--map", f"a built-in map ({', '.join(sorted(BUILTIN_MAPS))}) or a map file",
+             args.map)
     if args.map not in BUILTIN_MAPS and args.shape is not None:
         fail("--shape", "no --shape with a map file (the file gives the shape)", args.shape)
     truth = map_from_spec(args.map, tuple(args.shape) if args.shape else (64, 64))
@@ -101,7 +106,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         m = n_measurements(grid, DEFAULT_RATE if args.rate is None else args.rate)
         if m < 1:
-            fail("--rate", f"a rate giving at least one measurement on {grid.n} cells", args.rate)
+            rate = DEFAULT_RATE if args.rate is None else args.rate
+            fail("--rate", f"a rate giving at least one measurement on {grid.n} cells"
+                 + (" (the default rate; give --count or a larger --rate)"
+                    if args.rate is None else ""), rate)
     rng = np.random.default_rng(args.seed)
     if args.strategy == "random":
         tx, rx = random_pairs(square_route(grid, margin=args.margin), m, seed=rng)
