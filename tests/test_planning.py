@@ -366,3 +366,7 @@ def test_plan_command_json_is_greedy_adhoc(tmp_path) -> None:
         np.testing.assert_allclose(entry["score"], max(scores), rtol=1e-9)  # JSON rounding
         c = c + one_ray(grid, pos[best[0]], pos[best[1]]).toarray().ravel()
         done.add(best)
+    assert set(got[0]) == {"rank", "p1", "p2", "tx_x", "tx_y", "rx_x", "rx_y", "score"}
+    # Current positions far from the route: refused, naming the option.
+    assert main(["plan", "--grid", "12,12,1", "--n-positions", "32", "--measurements",
+                 str(csv), "--rule", "adhoc", "--position", "100", "100", "200", "200"]) == 2

@@ -218,6 +218,15 @@ def run(args: argparse.Namespace) -> int:
     rot = math.inf if args.max_rotation is None else math.radians(
         check_scalar("--max-rotation", args.max_rotation, low=0.0))
     current = None if args.position is None else np.reshape(args.position, (2, 2))
+    if current is not None and len(route) > 1:
+        pos = np.asarray(route.positions, dtype=float)
+        gaps = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
+        np.fill_diagonal(gaps, np.inf)
+        spacing = float(np.median(gaps.min(axis=1)))
+        off = np.linalg.norm(current[:, None, :] - pos[None, :, :], axis=2).min(axis=1)
+        if (off > 2.0 * spacing).any():
+            fail("--position", f"the robots' positions on the route (within {2 * spacing:.3g} m "
+                 "of its positions)", args.position)
     em = dict(cfg.get("em", {"max_iter": TAU_MAX_NOISY}))
     if args.em_max_iter is not None:
         em["max_iter"] = int(check_scalar("--em-max-iter", args.em_max_iter, low=1,
@@ -229,6 +238,9 @@ def run(args: argparse.Namespace) -> int:
         max_rotation=rot, exclude_measured=not args.allow_repeats,
         bcs_options=em, seed=args.seed,
     )
+    # The ad-hoc and random rules predict nothing: no columns of NaN.
+    table = table.drop(columns=[c for c in ("predicted_mean", "predicted_std")
+                                if c in table and table[c].isna().all()])
     print(f"plan: {len(y)} measurements so far, {args.rule} rule, next {k} pair(s) "
           f"on a route of {len(route)} positions", file=sys.stderr)
     with np.printoptions(precision=4):
