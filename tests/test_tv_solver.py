@@ -659,3 +659,17 @@ def test_bound_stays_below_the_optimum_with_nearly_dependent_rays(constraint, kw
     assert out.info["lower_bound"] <= ref.objective * (1 + 1e-7)
     if out.status == OPTIMAL:
         assert out.objective <= ref.objective * (1 + 2e-6)
+
+
+def test_repeated_ray_within_the_consistency_tolerance_is_solved() -> None:
+    """A repeated ray measured 1e-8 off: accepted as consistent (rounding of a measured
+    value), so the answer is that of the problem without the repeat, not max_iter."""
+    grid, A, alpha, _ = _instance(6, 8, 8, 0.3)
+    b = A @ alpha.ravel()
+    A2 = sp.vstack([A, A[[3]]]).tocsr()
+    b2 = np.append(b, b[3] * (1 + 1e-8))
+    out = tv(A2, b2, grid)
+    ref = tv(A, b, grid)
+    assert out.status == OPTIMAL and ref.status == OPTIMAL
+    assert out.objective == pytest.approx(ref.objective, rel=2e-6)
+    assert np.linalg.norm(A2 @ out.x.ravel() - b2) <= 2e-8 * abs(b[3])

@@ -491,6 +491,14 @@ class _ADMM:
             self._x_ls: np.ndarray | None = None
         self._x_ls = None
         self._pn_b = None
+        # Equality: the rows dropped as dependent keep the mismatch the projector accepted
+        # as consistent (up to 1e-7 of max|b|), the same at every point of the kept rows'
+        # affine set, so feasibility allows it (otherwise data inconsistent at 1e-9-1e-7
+        # ran to max_iter with no point ever feasible).
+        self._eq_slack = 0.0
+        if self.constraint == "equality" and self.proj.n_dropped and self.proj.gram is not None:
+            x_ls = self.proj.AT @ self.proj.gram._apply(self.proj.b)  # not a counted solve
+            self._eq_slack = self.data_residual(x_ls)
         self._n_candidates = 0  # stalled nonneg candidates seen, for the support back-off
         self._next_support = 0
         self.AT_eff = sp.csr_array(self.A_eff.T)
@@ -524,7 +532,7 @@ class _ADMM:
             return False
         scale = max(float(np.linalg.norm(self.b)), 1e-300)
         if self.constraint == "equality":
-            return self.data_residual(x_u) <= 1e-9 * scale
+            return self.data_residual(x_u) <= 1e-9 * scale + (1 + 1e-6) * self._eq_slack
         if self.constraint == "ball":
             return self.data_residual(x_u) <= self.eps * (1 + 1e-9) + 1e-12 * scale
         return True
