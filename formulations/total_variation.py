@@ -40,7 +40,7 @@ from seethrough._validation import (
     fail,
 )
 from seethrough.grid import Grid, as_grid
-from seethrough.solution import ERROR, Solution
+from seethrough.solution import ERROR, OPTIMAL, OPTIMAL_INACCURATE, Solution
 
 CONSTRAINTS = ("equality", "ball", "penalty")
 
@@ -218,6 +218,10 @@ def duals(model: TVModel) -> tuple[np.ndarray, np.ndarray]:
     return p, y
 
 
+CERTIFIED_RTOL = 1e-6
+"""An "optimal" whose certificate leaves a larger relative gap is reported as inaccurate."""
+
+
 def tv(
     A: Any,
     b: Any,
@@ -295,6 +299,15 @@ def tv(
         boundary=opts["boundary"], zero=opts["zero"], nonneg=opts["nonneg"],
     )
     info.update(certificate=cert.as_dict(), p=p, y=y)
-    return Solution(x=x, objective=cert.primal_objective, status=report.status,
+    status = report.status
+    if status == OPTIMAL and cert.relative_gap > CERTIFIED_RTOL:
+        # Clarabel's tolerances are absolute: on data of a small scale (b ~ 1e-6) it stops
+        # "optimal" 2e-4 from the optimum, which its own certificate shows.
+        status = OPTIMAL_INACCURATE
+        warnings.warn(f"{solver_name} reported optimal, but the certificate's relative gap is "
+                      f"{cert.relative_gap:.3g} > {CERTIFIED_RTOL:g} (status="
+                      "'optimal_inaccurate'; rescale the data or tighten the solver's "
+                      "absolute tolerances)", RuntimeWarning, stacklevel=2)
+    return Solution(x=x, objective=cert.primal_objective, status=status,
                     n_iter=report.n_iter, solve_time=report.solve_time, solver=solver_name,
                     info=info)

@@ -497,3 +497,24 @@ def test_bcs_bad_arguments_name_the_argument(kwargs, name):
     args = {"zeta": 0.2, "sigma": 1.0, "sigma0": 0.1, **kwargs}
     with pytest.raises(ValueError, match=rf"^{name}:"):
         formulations.bcs_map(A, y, (8, 8), **args)
+
+
+def test_optimal_with_a_large_certified_gap_is_reported_inaccurate() -> None:
+    """Clarabel's absolute tolerances on data of scale 1e-6 stop 2e-4 from the optimum."""
+    from seethrough.grid import Grid
+    from seethrough.rays import ray_matrix
+    from seethrough.sampling import sample
+
+    g = Grid((8, 8))
+    tx, rx = sample(g, "random", rate=30, seed=2)
+    A = ray_matrix(g, tx, rx)
+    truth = np.zeros((8, 8))
+    truth[2:5, 2:6] = 1.0
+    b = A @ truth.ravel()
+    kw = {"norm": "isotropic", "boundary": "neumann"}
+    with pytest.warns(RuntimeWarning, match="certificate's relative gap"):
+        small = formulations.tv(A, 1e-6 * b, g, **kw)
+    assert small.status == "optimal_inaccurate"
+    assert small.info["certificate"]["relative_gap"] > 1e-6
+    unit = formulations.tv(A, b, g, **kw)
+    assert unit.status == "optimal" and unit.info["certificate"]["relative_gap"] <= 1e-6
