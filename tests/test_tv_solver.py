@@ -673,3 +673,29 @@ def test_repeated_ray_within_the_consistency_tolerance_is_solved() -> None:
     assert out.status == OPTIMAL and ref.status == OPTIMAL
     assert out.objective == pytest.approx(ref.objective, rel=2e-6)
     assert np.linalg.norm(A2 @ out.x.ravel() - b2) <= 2e-8 * abs(b[3])
+
+
+def test_runs_without_a_feasible_point_say_whether_one_exists() -> None:
+    """Non-negative equality data that need negative values, and a ball smaller than the
+    least residual: infeasible, as cvxpy says, not max_iter or error."""
+    grid, A, alpha, _ = _instance(7, 8, 8, 0.3)
+    b = A @ alpha.ravel()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        out = tv(A, -b, grid, nonneg=True, max_iter=200)
+    assert out.status == INFEASIBLE and "no f >= 0 satisfies" in out.info["message"]
+    with pytest.raises(formulations.InfeasibleProblemError):
+        formulations.tv(A, -b, grid, nonneg=True)
+    A2 = sp.vstack([A, A[[2]]]).tocsr()  # one ray measured twice, 0.5 apart
+    b2 = np.append(b, b[2] + 0.5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        out = tv(A2, b2, grid, constraint="ball", eps=0.1, max_iter=200)
+    # least residual: the two copies split the difference, 0.5/√2 = 0.354 > 0.1
+    assert out.status == INFEASIBLE and "0.353553" in out.info["message"]
+    with pytest.raises(formulations.InfeasibleProblemError):
+        formulations.tv(A2, b2, grid, constraint="ball", eps=0.1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ok = tv(A2, b2, grid, constraint="ball", eps=0.4, max_iter=200)
+    assert ok.status != INFEASIBLE

@@ -367,6 +367,17 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
     if result is None:
         result = solver.run(x0=x0, max_iter=max_iter, callback=callback)
     broke = result["info"]["breakdown"]
+    x_end = result["x"]
+    if constraint != "penalty" and not (np.isfinite(x_end).all() and solver.feasible(x_end)):
+        # No feasible point was reached: decide whether there is one at all (only here,
+        # where it is otherwise unknown, so runs that succeed pay nothing for it).
+        why = _no_feasible_point(A, b, grid, zero=zero, constraint=constraint, eps=eps,
+                                 nonneg=nonneg)
+        if why is not None:
+            return Solution(x=np.full(grid.shape, np.nan), objective=math.nan,
+                            status=INFEASIBLE, n_iter=result["n_iter"],
+                            solve_time=time.perf_counter() - t_start, solver=SOLVER_NAME,
+                            history=result["history"], info={**result["info"], "message": why})
     if broke is not None and not np.isfinite(result["x"]).all():
         msg = (f"{SOLVER_NAME}: the iterates overflowed (non-finite residuals at iteration "
                f"{broke}) before any feasible point was found; check the scale of A and b")
@@ -428,6 +439,38 @@ def _rays_without_unknowns(A, b, grid, *, zero, constraint, eps, mu, t_start
                         "A f = b has no solution (rays outside the grid, or through fixed "
                         "cells only)")
     return solution(OPTIMAL, 0.0, "no ray meets an unknown cell: f = 0 is optimal")
+
+
+def _no_feasible_point(A, b, grid, *, zero, constraint, eps, nonneg) -> str | None:
+    """Why no f satisfies the data constraint (and f ≥ 0), or ``None`` if some f does.
+
+    Equality with ``nonneg``: an LP feasibility problem (HiGHS through
+    ``scipy.optimize.linprog``).  Ball: the least residual min ‖Af − b‖ (over
+    f ≥ 0 with ``nonneg``, ``scipy.optimize.lsq_linear``) against eps.  (Equality
+    without ``nonneg`` is decided by the projector's consistency check.)
+    """
+    from scipy.optimize import linprog, lsq_linear
+
+    keep = np.ones(grid.n, dtype=bool) if zero is None else ~zero.ravel()
+    A_u = sp.csr_array(A)[:, np.flatnonzero(keep)]
+    if constraint == "equality":
+        if not nonneg:
+            return None
+        res = linprog(np.zeros(A_u.shape[1]), A_eq=A_u, b_eq=b, bounds=(0, None),
+                      method="highs")
+        if res.status == 2:
+            return ("no f >= 0 satisfies A f = b (HiGHS: the LP feasibility problem is "
+                    "infeasible): the data need negative values; drop nonneg or use "
+                    "constraint='ball'")
+        return None
+    bounds = (0.0, np.inf) if nonneg else (-np.inf, np.inf)
+    fit = lsq_linear(A_u, b, bounds=bounds, tol=1e-12, lsmr_tol="auto", max_iter=10000)
+    r = float(np.linalg.norm(A_u @ fit.x - b))
+    if r > eps * (1 + 1e-6) + 1e-12 * max(float(np.linalg.norm(b)), 1e-300):
+        return (f"the least residual min ‖A f − b‖{' over f >= 0' if nonneg else ''} is "
+                f"{r:.6g} > eps = {eps:.6g}: no f is feasible; raise eps or use "
+                "constraint='penalty'")
+    return None
 
 
 def _merge(first: dict, second: dict) -> dict:
