@@ -300,7 +300,10 @@ def tv(
     )
     info.update(certificate=cert.as_dict(), p=p, y=y)
     status = report.status
-    if status == OPTIMAL and cert.relative_gap > CERTIFIED_RTOL:
+    # (An optimum of 0 has no relative gap to speak of: the gap must also exceed 1e-9 of
+    # ‖b‖, the scale TV takes from the data.)
+    floor = 1e-9 * float(np.linalg.norm(opts["b"]))
+    if status == OPTIMAL and cert.relative_gap > CERTIFIED_RTOL and abs(cert.gap) > floor:
         # Clarabel's tolerances are absolute: on data of a small scale (b ~ 1e-6) it stops
         # "optimal" 2e-4 from the optimum, which its own certificate shows.
         status = OPTIMAL_INACCURATE

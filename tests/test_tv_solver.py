@@ -699,3 +699,14 @@ def test_runs_without_a_feasible_point_say_whether_one_exists() -> None:
         warnings.simplefilter("ignore")
         ok = tv(A2, b2, grid, constraint="ball", eps=0.4, max_iter=200)
     assert ok.status != INFEASIBLE
+
+
+@pytest.mark.parametrize("norm", ["anisotropic", "isotropic"])
+def test_ball_that_holds_the_zero_map_is_solved_at_once(norm) -> None:
+    grid, A, alpha, _ = _instance(8, 6, 6, 0.4)
+    b = A @ alpha.ravel()
+    eps = 1.01 * float(np.linalg.norm(b))
+    out = tv(A, b, grid, norm=norm, constraint="ball", eps=eps)
+    ref = formulations.tv(A, b, grid, norm=norm, constraint="ball", eps=eps)
+    assert out.status == OPTIMAL and out.n_iter == 0 and out.objective == 0.0
+    assert abs(ref.objective) < 1e-7

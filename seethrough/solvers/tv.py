@@ -403,7 +403,7 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
 
 def _rays_without_unknowns(A, b, grid, *, zero, constraint, eps, mu, t_start
                            ) -> Solution | None:
-    """The cases that rays meeting no unknown cell decide at once, or ``None``.
+    """The cases decided at once (rays that meet no unknown cell, ‖b‖ ≤ eps), or ``None``.
 
     Such a ray adds bᵢ to the residual whatever f is.  ``"ball"``: when those
     rows alone exceed eps, nothing is feasible.  When no ray meets an unknown
@@ -428,6 +428,9 @@ def _rays_without_unknowns(A, b, grid, *, zero, constraint, eps, mu, t_start
                         f"the {rows.size} rays that meet no unknown cell (rows {shown}) "
                         f"alone leave a residual {dead_norm:.6g} > eps = {eps:.6g}: no f is "
                         "feasible (rays outside the grid, or through fixed cells only)")
+    if constraint == "ball" and float(np.linalg.norm(b)) <= eps:
+        # f = 0 meets the data (‖0·A − b‖ ≤ eps) and TV(0) = 0 is the least TV: optimal.
+        return solution(OPTIMAL, 0.0, "‖b‖ <= eps: f = 0 is feasible and has TV 0")
     if live.any():
         return None
     if constraint == "penalty":
