@@ -120,7 +120,9 @@ def path_loss(distance: Any, *, K: float = PATH_LOSS_K, eta: float = PATH_LOSS_E
     """
     d = _check_distance(distance)
     K = check_scalar("K", K)
-    eta = check_scalar("eta", eta, low=0.0, low_inclusive=False)
+    # Any finite η: a fit to few noisy line-of-sight links can come out ≤ 0 (the
+    # calibration experiment measures exactly that); user input is checked at the CLI.
+    eta = check_scalar("eta", eta)
     return K - 10.0 * eta * np.log10(d)
 
 

@@ -59,6 +59,13 @@ def test_bad_command_lines_name_the_option(tmp_path: Path, capsys) -> None:
     assert main(["map", "--measurements", str(path), "--grid", "4,4,1", "--out", "o",
                  "--tv-constraint", "penalty"]) == 2
     assert "--mu: required with --tv-constraint penalty" in capsys.readouterr().err
+    csv = tmp_path / "m.csv"
+    csv.write_text("tx_x,tx_y,rx_x,rx_y,rssi\n0,0,3,3,-40\n")
+    for flags, expected in ((["--sigma0", "-1"], "--sigma0: expected a number >= 0"),
+                            (["--method", "bcs", "--zeta", "0"], "--zeta: expected a number > 0")):
+        assert main(["map", "--measurements", str(csv), "--grid", "4,4,1", "--K", "-30",
+                     "--eta", "2", "--out", str(tmp_path / "o"), *flags]) == 2
+        assert expected in capsys.readouterr().err
     assert main(["map", "--measurements", str(path), "--grid", "4,4,1", "--out", "o"]) == 2
     assert "--sigma0: TV on measured data needs the noise level" in capsys.readouterr().err
     assert parse_grid("48,64,0.1,-1,2.5") == {

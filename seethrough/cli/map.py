@@ -108,6 +108,17 @@ _REAL_ONLY = ("measurements", "baseline", "los", "K", "eta", "grid", "laser_map"
               "sigma0", "zeta", "tv_constraint", "mu", "eps")
 
 
+_FLAG_OF_FIELD = {
+    "grid": "--grid", "grid.shape": "--grid", "grid.resolution": "--grid",
+    "grid.origin": "--grid", "calibration.sigma0": "--sigma0", "calibration.K": "--K",
+    "calibration.eta": "--eta", "calibration.baseline": "--baseline",
+    "calibration.los": "--los", "method.bcs.zeta": "--zeta", "method.tv.eps": "--eps",
+    "method.tv.mu": "--mu", "method.alpha_th": "--alpha-th", "laser.path": "--laser-map",
+    "wireless.measurements": "--measurements",
+}
+"""Scenario fields and the flags of the measured-data form that set them."""
+
+
 def real_data_scenario(args: argparse.Namespace) -> dict[str, Any]:
     """The scenario (as a dict, paths absolute) of the measured-data form."""
     if args.grid is None:
@@ -180,7 +191,18 @@ def run(args: argparse.Namespace) -> int:
         if args.out is None:
             msg = "--out: required with --measurements"
             raise ValueError(msg)
-        sc = load_scenario(real_data_scenario(args))
+        from seethrough.scenario import ScenarioError
+
+        try:
+            sc = load_scenario(real_data_scenario(args))
+        except ScenarioError as exc:
+            # The scenario was made from the flags: name the flag, not the scenario field.
+            flag = _FLAG_OF_FIELD.get(exc.field)
+            if flag is None:
+                raise
+            text = str(exc)
+            msg = f"{flag}: {text.split(': ', 1)[1] if ': ' in text else text}"
+            raise ValueError(msg) from None
         out = Path(args.out)
     res = run_scenario(sc, out, force=args.force, progress=not args.quiet)
     if not args.quiet:
