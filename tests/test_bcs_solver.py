@@ -565,3 +565,20 @@ def test_floored_rays_at_a_positive_sigma0_are_reported():
         with pytest.warns(RuntimeWarning, match="below the pivot floor"):
             sol = bcs(A, A @ truth.ravel(), g, zeta=0.5)
     assert sol.sigma0 > 0 and sol.info["floored_rays"] > 0
+
+
+def test_cell_space_form_at_an_unresolvable_sigma0_is_the_noiseless_limit():
+    """σ₀ = 1e-30 is 0 to double precision: the cell form gives the σ₀ = 0 posterior
+    (pseudo-inverse), not weights 1/σ₀² on rounding noise."""
+    g, A, y, _, _ = instance(23, shape=(6, 6), m=14)
+    zero = np.ones(g.shape, dtype=bool)
+    zero[1:4, 2:5] = False  # 9 unknown cells < 14 rays: cell space
+    cells = np.flatnonzero(~zero.ravel())
+    A = A.copy()
+    A[:, cells[1]] = A[:, cells[0]]  # two cells every ray sees alike: M is singular
+    mean, var = posterior(A, y, g, zeta=0.6, sigma0=1e-30, sigma=1.0, zero=zero, form="cell")
+    mean_ref, Sigma_ref = textbook_posterior(A[:, cells], y, dense_S(g, 0.6, cells),
+                                             np.ones(cells.size), 0.0)
+    np.testing.assert_allclose(mean.ravel()[cells], mean_ref, rtol=0,
+                               atol=1e-9 * np.abs(mean_ref).max())
+    np.testing.assert_allclose(var.ravel()[cells], np.diag(Sigma_ref), rtol=0, atol=1e-9)

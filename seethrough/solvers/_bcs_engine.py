@@ -37,9 +37,9 @@ cell space (p < m)
     with S_PP = L_F L_Fᵀ (Cholesky of the correlation of the active cells, or
     its eigen-factor floored at PIVOT_FLOOR if it is numerically singular),
     H = U L_F and M = Hᵀ H = V Λ Vᵀ (from the SVD H = W diag(s) Vᵀ, λ = s²;
-    with σ₀ = 0, λ ≤ PIVOT_FLOOR · λ_max count as 0): α̂ = D L_F (M + σ₀² I)⁺
-    Hᵀ y and Σ = σ₀² D L_F (M + σ₀²I)⁺ L_Fᵀ D, whose σ₀ → 0 limit is the
-    projector on the null space of M.
+    with σ₀ = 0 or σ₀ ≤ RESOLVED_SIGMA0 · s_max, λ ≤ PIVOT_FLOOR · λ_max count
+    as 0): α̂ = D L_F (M + σ₀² I)⁺ Hᵀ y and Σ = σ₀² D L_F (M + σ₀²I)⁺ L_Fᵀ D,
+    whose σ₀ → 0 limit is the projector on the null space of M.
 
 The quantities the hyper-parameter updates need are returned with the mean
 and the variance and computed without cancellation where it matters: on the
@@ -61,6 +61,10 @@ from scipy.linalg import blas, lapack
 from seethrough.correlation import Correlation, kernel_table
 from seethrough.solvers import _bcs_kernels as kern
 from seethrough.solvers import _lapack_pair as pair
+
+RESOLVED_SIGMA0 = 1e-10
+"""In the cell form, σ₀ ≤ this × the largest singular value of H counts as 0 (the SVD
+resolves s to about eps·s_max, and the weights s/(s² + σ₀²) of smaller σ₀ are noise)."""
 
 PIVOT_FLOOR = 1e-13
 """Relative floor τ/max C_ii on Cholesky pivots (and on eigenvalues in cell space).
@@ -531,11 +535,19 @@ class PosteriorEngine:
         lam = sv**2
         lam_max = float(lam[-1]) if lam.size else 0.0
         keep = lam > PIVOT_FLOOR * lam_max if lam_max > 0 else np.zeros(lam.size, bool)
-        # With σ₀ > 0, (M + σ₀²I) needs no floor: the λ below it enter as computed (to
-        # eps·s_max on s), where zeroing them would weigh their directions by 1/σ₀².
-        lam_k = lam if sigma0 > 0 else np.where(keep, lam, 0.0)
+        # With σ₀ well above the SVD's resolution (eps·s_max on s) no floor is needed:
+        # the small λ enter as computed, and the weights s/(s² + σ₀²) stay below 1/(2σ₀)
+        # (measured on 8 × 8, one σ_k = 1e6 among ones, σ₀ = 1e-3: flooring them gave a
+        # data residual of 1.67 against 3e-6 for the cvxpy MAP).  A σ₀ at or below
+        # RESOLVED_SIGMA0 · s_max is numerically 0: the floor applies and the floored
+        # directions count as exactly unobserved (no data weight, prior variance), the
+        # σ₀ → 0 limit, as the measurement form's dropped rays do.
+        resolved = sigma0 > RESOLVED_SIGMA0 * math.sqrt(lam_max)
+        if resolved:
+            keep = lam > 0
+        lam_k = np.where(keep, lam, 0.0)
         hty = B.T @ (AP.T @ y)  # Hᵀ y
-        proj = sv * (Us.T @ y)  # Vᵀ Hᵀ y
+        proj = np.where(keep, sv * (Us.T @ y), 0.0)  # Vᵀ Hᵀ y on the directions kept
         if sigma0 > 0:
             f = 1.0 / (lam_k + sigma0**2)
             g = sigma0**2 * f  # eigenvalues of σ₀²(M + σ₀²I)⁻¹

@@ -293,7 +293,8 @@ def bcs(
     * no R⁻¹: the Woodbury (m ≤ p) or cell-space form is used, never an
       inverse of R or an explicit inverse of an ill-conditioned C; the cell
       form takes the eigenvalues of HᵀH from the SVD of H (accurate when the
-      σ_k span many decades) and, with σ₀ > 0, uses all of them;
+      σ_k span many decades) and uses all of them unless σ₀ is below the SVD's
+      resolution (``_bcs_engine.RESOLVED_SIGMA0``), where it is the σ₀ → 0 limit;
     * pivot floor: C is factored by Cholesky over a numerically maximal set
       of rays — every pivot above ``PIVOT_FLOOR · max C_ii``, and every ray
       left out with a conditional variance given the kept ones at or below
