@@ -20,7 +20,15 @@ from pathlib import Path
 
 
 def _umask() -> int:
-    mask = os.umask(0o022)
+    """The process umask, read without changing it (Linux), else by setting it back."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)  # (a short window in which another thread sees 0o022)
     os.umask(mask)
     return mask
 

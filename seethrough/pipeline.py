@@ -911,7 +911,7 @@ def _check_rays_cross(A: Any, grid: Grid, wl: dict[str, Any]) -> None:
 def _check_solved(r: Any, method: str, kind: str) -> None:
     """A map that failed (status error / infeasible, or not finite) stops the run: no output."""
     sol = r.solution
-    if sol.status in ("error", "infeasible") or not np.isfinite(np.asarray(r.x, float)).all():
+    if sol.status in ("error", "infeasible") or not np.isfinite(np.asarray(r.alpha, float)).all():
         why = sol.info.get("message", "") if isinstance(sol.info, dict) else ""
         msg = (f"{method} {kind}: the solver returned status {sol.status!r}"
                f"{': ' + why if why else ''}; no map is written")

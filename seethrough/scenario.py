@@ -235,7 +235,10 @@ def _auto_or(parse_number: Callable[[Any, str, _Context], float]) -> Callable[..
         if value == "auto":
             return "auto"
         if isinstance(value, str):
-            ctx.fail(path, "'auto' or a number", value)
+            try:
+                float(value)  # YAML 1.1 reads 1e-3 (no dot) as a string
+            except ValueError:
+                ctx.fail(path, "'auto' or a number", value)
         return parse_number(value, path, ctx)
 
     return parse

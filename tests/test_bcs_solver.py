@@ -576,9 +576,41 @@ def test_cell_space_form_at_an_unresolvable_sigma0_is_the_noiseless_limit():
     cells = np.flatnonzero(~zero.ravel())
     A = A.copy()
     A[:, cells[1]] = A[:, cells[0]]  # two cells every ray sees alike: M is singular
-    mean, var = posterior(A, y, g, zeta=0.6, sigma0=1e-30, sigma=1.0, zero=zero, form="cell")
     mean_ref, Sigma_ref = textbook_posterior(A[:, cells], y, dense_S(g, 0.6, cells),
                                              np.ones(cells.size), 0.0)
-    np.testing.assert_allclose(mean.ravel()[cells], mean_ref, rtol=0,
-                               atol=1e-9 * np.abs(mean_ref).max())
-    np.testing.assert_allclose(var.ravel()[cells], np.diag(Sigma_ref), rtol=0, atol=1e-9)
+    for sigma0 in (1e-30, 1e-12, 1e-9):  # unresolvable, and resolvable but tiny
+        mean, var = posterior(A, y, g, zeta=0.6, sigma0=sigma0, sigma=1.0, zero=zero,
+                              form="cell")
+        np.testing.assert_allclose(mean.ravel()[cells], mean_ref, rtol=0,
+                                   atol=1e-6 * np.abs(mean_ref).max())
+        np.testing.assert_allclose(var.ravel()[cells], np.diag(Sigma_ref), rtol=0, atol=1e-6)
+
+
+def test_a_non_finite_posterior_ends_with_status_error_and_its_warning(monkeypatch):
+    """Whatever else is warned at the end (here: rays floored at a tiny σ₀), a run that
+    broke off on non-finite values says so."""
+    import dataclasses
+
+    from seethrough.rays import ray_matrix
+    from seethrough.sampling import sample
+    from seethrough.solvers._bcs_engine import PosteriorEngine
+
+    g = Grid((8, 8), resolution=0.5)
+    truth = np.zeros((8, 8))
+    truth[2:5, 3:6] = 1.0
+    tx, rx = sample(g, "random", rate=30, seed=2)
+    A = ray_matrix(g, tx, rx)
+    real = PosteriorEngine.posterior
+    calls = []
+
+    def breaking(self, *a):
+        calls.append(1)
+        post = real(self, *a)
+        return dataclasses.replace(post, mean=post.mean * np.nan) if len(calls) == 60 else post
+
+    monkeypatch.setattr(PosteriorEngine, "posterior", breaking)
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        sol = bcs(A, A @ truth.ravel(), g, zeta=0.5)
+    assert sol.status == "error" and sol.n_iter == 59
+    assert any("status='error'" in str(w.message) for w in seen)

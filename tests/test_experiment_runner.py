@@ -146,7 +146,7 @@ def test_summary_and_report(tmp_path) -> None:
     assert "channel_calibration" in (tmp_path / "README.md").read_text()
 
 
-def test_cli_experiment_and_report(tmp_path) -> None:
+def test_cli_experiment_and_report(tmp_path, monkeypatch) -> None:
     from seethrough.cli import main
 
     out = tmp_path / "results" / NAME
@@ -168,6 +168,13 @@ def test_cli_experiment_and_report(tmp_path) -> None:
     assert main([*report_args, "--force"]) == 2
     assert (tmp_path / "reports" / f"{NAME}.md").read_text() == before
     assert not list((tmp_path / "reports").glob(".*"))
+    # --report with a report in place: refused before any trial runs (no results written).
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "reports").mkdir(exist_ok=True)
+    (tmp_path / "reports" / f"{NAME}.md").write_text(before)
+    fresh = tmp_path / "fresh"
+    assert main(["experiment", NAME, "--quick", "--out", str(fresh), "--quiet", "--report"]) == 2
+    assert not fresh.exists()
     assert main(["experiment", "no_such_experiment", "--quick"]) == 2
 
 

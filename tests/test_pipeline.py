@@ -278,3 +278,23 @@ def test_bag_source_maps_its_scans_and_rssi(tmp_path: Path) -> None:
     np.testing.assert_allclose(res.rssi, rssi, rtol=0, atol=1e-9)
     np.testing.assert_allclose(res.y, channel.center_rssi(rssi, tx, rx, K=-30.0, eta=2.0),
                                atol=1e-9)
+
+
+def test_a_failed_map_stops_the_run() -> None:
+    """Status error / infeasible, or a non-finite α̂ (whose thresholded map would still be
+    finite, all zero), stop the run with the solver's message."""
+    from types import SimpleNamespace
+
+    from seethrough.pipeline import _check_solved
+
+    ok = SimpleNamespace(x=np.zeros((2, 2), np.uint8), alpha=np.ones((2, 2)),
+                         solution=SimpleNamespace(status="max_iter", info={}))
+    _check_solved(ok, "tv", "integrated")
+    nan = SimpleNamespace(x=np.zeros((2, 2), np.uint8), alpha=np.full((2, 2), np.nan),
+                          solution=SimpleNamespace(status="max_iter", info={}))
+    with pytest.raises(ValueError, match="tv integrated: the solver returned status 'max_iter'"):
+        _check_solved(nan, "tv", "integrated")
+    bad = SimpleNamespace(x=np.zeros((2, 2), np.uint8), alpha=np.zeros((2, 2)),
+                          solution=SimpleNamespace(status="infeasible", info={"message": "why"}))
+    with pytest.raises(ValueError, match="'infeasible': why; no map is written"):
+        _check_solved(bad, "bcs", "wireless-only")

@@ -157,6 +157,9 @@ def test_update_rule_route_and_exponent_numbers_are_checked_up_front(tmp_path: P
     path.write_text(yaml.safe_dump(_base(), sort_keys=False).replace("resolution: 0.1",
                                                                      "resolution: 1e-1"))
     assert load_scenario(path).grid.resolution == 0.1
+    data = _base()
+    data["method"] = {"name": "bcs", "bcs": {"sigma0": "1e-3"}}  # as PyYAML reads 1e-3
+    assert load_scenario(_write(tmp_path, data)).method["bcs"]["sigma0"] == 1e-3
 
 
 def test_source_specific_keys(tmp_path: Path) -> None:

@@ -710,3 +710,19 @@ def test_ball_that_holds_the_zero_map_is_solved_at_once(norm) -> None:
     ref = formulations.tv(A, b, grid, norm=norm, constraint="ball", eps=eps)
     assert out.status == OPTIMAL and out.n_iter == 0 and out.objective == 0.0
     assert abs(ref.objective) < 1e-7
+
+
+def test_nonneg_with_a_repeated_ray_within_tolerance_is_not_called_infeasible() -> None:
+    """b of tens (dB-like) and a repeated ray 1e-8 off: the accepted mismatch (1e-6 here)
+    is above HiGHS's absolute tolerance, so the LP check must read only the kept rows;
+    the points held must meet the data to that mismatch."""
+    grid, A, alpha, _ = _instance(6, 8, 8, 0.3)
+    b = 100.0 * (A @ alpha.ravel())
+    A2 = sp.vstack([A, A[[3]]]).tocsr()
+    b2 = np.append(b, b[3] * (1 + 1e-8))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        out = tv(A2, b2, grid, nonneg=True, max_iter=300)
+    assert out.status in (OPTIMAL, MAX_ITER)
+    assert np.linalg.norm(A2 @ out.x.ravel() - b2) <= 2e-8 * abs(b[3])
+    assert out.x.min() >= 0.0

@@ -8,11 +8,9 @@ import math
 
 def seed(text: str) -> int:
     """A random seed: a whole number ≥ 0 (numpy's SeedSequence takes no negatives)."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if value < 0 or str(value) != text.strip().lstrip("+"):
+    digits = text.strip().lstrip("+").replace("_", "")
+    value = int(digits) if digits.isdigit() else -1
+    if value < 0:
         msg = f"expected a whole number >= 0, got {text!r}"
         raise argparse.ArgumentTypeError(msg)
     return value

@@ -55,6 +55,11 @@ def run(args: argparse.Namespace) -> int:
         msg = "name: expected an experiment name (see seethrough experiment --list), got nothing"
         raise ValueError(msg)
     out = args.out or f"results/{args.name}"
+    if args.report:
+        from seethrough.outputs import check_target
+
+        registry.get(args.name)  # an unknown name is named before the report path
+        check_target(f"reports/{args.name}.md", force=args.force, name="--report")
     df = run_experiment(args.name, trials=args.trials, jobs=args.jobs, dask=args.dask, out=out,
                         resume=args.resume, force=args.force, quick=args.quick,
                         progress=not args.quiet)

@@ -544,7 +544,11 @@ class PosteriorEngine:
         # σ₀ → 0 limit, as the measurement form's dropped rays do.
         resolved = sigma0 > RESOLVED_SIGMA0 * math.sqrt(lam_max)
         if resolved:
-            keep = lam > 0
+            # Only singular values at the SVD's resolution are dropped: an exact 0 of H
+            # comes out as about eps·s_max, and its weight s/(s² + σ₀²) would multiply
+            # noise along a null direction (two identical columns, σ₀ = 1e-9: |α̂| 65.5
+            # against 2.59).
+            keep = sv > 64.0 * np.finfo(float).eps * max(H.shape) * math.sqrt(lam_max)
         lam_k = np.where(keep, lam, 0.0)
         hty = B.T @ (AP.T @ y)  # Hᵀ y
         proj = np.where(keep, sv * (Us.T @ y), 0.0)  # Vᵀ Hᵀ y on the directions kept

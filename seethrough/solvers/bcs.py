@@ -496,7 +496,7 @@ def bcs(
                       "limit on them, see PIVOT_FLOOR): x and variance are the posterior "
                       "given the others, not the posterior at this σ₀ "
                       "(formulations.bcs_map computes that)", RuntimeWarning, stacklevel=3)
-    elif status == ERROR:
+    if status == ERROR:
         warnings.warn(f"{name}: non-finite hyper-parameters after iteration {len(rows)}; "
                       "returning the last finite posterior (status='error')",
                       RuntimeWarning, stacklevel=3)

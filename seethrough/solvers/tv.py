@@ -187,7 +187,9 @@ def tv(
         :class:`~seethrough.ConvergenceWarning`), ``"infeasible"`` (an
         inconsistent equality system: ``info["message"]`` suggests
         ``constraint="ball"``; a ball whose rays that meet no unknown cell
-        alone exceed eps; no unknown cell and data that f = 0 does not meet)
+        alone exceed eps; no unknown cell and data that f = 0 does not meet;
+        after a run that reached no feasible point: non-negative equality data
+        that need negative values, a ball smaller than the least residual)
         or ``"error"`` with a ``RuntimeWarning`` (the
         Cholesky factor of ``A Aᵀ`` does not reproduce the data: rays dependent
         to within rounding, beyond what its rank detection resolves; or
@@ -371,8 +373,9 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
     if constraint != "penalty" and not (np.isfinite(x_end).all() and solver.feasible(x_end)):
         # No feasible point was reached: decide whether there is one at all (only here,
         # where it is otherwise unknown, so runs that succeed pay nothing for it).
+        rows = solver.proj.rows if constraint == "equality" else None
         why = _no_feasible_point(A, b, grid, zero=zero, constraint=constraint, eps=eps,
-                                 nonneg=nonneg)
+                                 nonneg=nonneg, rows=rows)
         if why is not None:
             return Solution(x=np.full(grid.shape, np.nan), objective=math.nan,
                             status=INFEASIBLE, n_iter=result["n_iter"],
@@ -444,13 +447,18 @@ def _rays_without_unknowns(A, b, grid, *, zero, constraint, eps, mu, t_start
     return solution(OPTIMAL, 0.0, "no ray meets an unknown cell: f = 0 is optimal")
 
 
-def _no_feasible_point(A, b, grid, *, zero, constraint, eps, nonneg) -> str | None:
+def _no_feasible_point(A, b, grid, *, zero, constraint, eps, nonneg, rows=None
+                       ) -> str | None:
     """Why no f satisfies the data constraint (and f ≥ 0), or ``None`` if some f does.
 
     Equality with ``nonneg``: an LP feasibility problem (HiGHS through
-    ``scipy.optimize.linprog``).  Ball: the least residual min ‖Af − b‖ (over
-    f ≥ 0 with ``nonneg``, ``scipy.optimize.lsq_linear``) against eps.  (Equality
-    without ``nonneg`` is decided by the projector's consistency check.)
+    ``scipy.optimize.linprog``) on the rows the projector kept (``rows``; the
+    others were accepted as consistent combinations of them, and HiGHS's
+    absolute tolerance would refuse their accepted mismatch at a large scale of
+    b).  Ball: the least residual min ‖Af − b‖ (over f ≥ 0 with ``nonneg``,
+    ``scipy.optimize.lsq_linear``) against eps, trusted only when the fit
+    converged.  (Equality without ``nonneg`` is decided by the projector's
+    consistency check.)
     """
     from scipy.optimize import linprog, lsq_linear
 
@@ -459,6 +467,8 @@ def _no_feasible_point(A, b, grid, *, zero, constraint, eps, nonneg) -> str | No
     if constraint == "equality":
         if not nonneg:
             return None
+        if rows is not None:
+            A_u, b = sp.csr_array(A_u[rows]), b[rows]
         res = linprog(np.zeros(A_u.shape[1]), A_eq=A_u, b_eq=b, bounds=(0, None),
                       method="highs")
         if res.status == 2:
@@ -467,7 +477,12 @@ def _no_feasible_point(A, b, grid, *, zero, constraint, eps, nonneg) -> str | No
                     "constraint='ball'")
         return None
     bounds = (0.0, np.inf) if nonneg else (-np.inf, np.inf)
-    fit = lsq_linear(A_u, b, bounds=bounds, tol=1e-12, lsmr_tol="auto", max_iter=10000)
+    small = A_u.shape[0] * A_u.shape[1] <= 4e7  # dense: 320 MB at most
+    fit = lsq_linear(A_u.toarray() if small else A_u, b, bounds=bounds, tol=1e-12,
+                     lsq_solver="exact" if small else "lsmr", max_iter=10000,
+                     lsmr_maxiter=None if small else 10 * A_u.shape[1])
+    if fit.status <= 0:
+        return None  # not converged: no verdict
     r = float(np.linalg.norm(A_u @ fit.x - b))
     if r > eps * (1 + 1e-6) + 1e-12 * max(float(np.linalg.norm(b)), 1e-300):
         return (f"the least residual min ‖A f − b‖{' over f >= 0' if nonneg else ''} is "
@@ -597,7 +612,8 @@ class _ADMM:
             if self.nonneg:
                 # Alternating projections onto {A x = b} and {x >= 0}, ending on the
                 # bound; their residual is checked by feasible().
-                tol_r = 1e-10 * max(float(np.linalg.norm(self.b)), 1e-300)
+                tol_r = (1e-10 * max(float(np.linalg.norm(self.b)), 1e-300)
+                         + (1 + 1e-7) * self._eq_slack)  # the accepted mismatch (setup)
                 for _ in range(20):
                     x_u = np.maximum(x_u, 0.0)
                     if self.data_residual(x_u) <= tol_r:
