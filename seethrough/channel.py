@@ -381,9 +381,9 @@ def center_with_baseline(
         else:
             values = [f"{float(meas[c].iloc[i]):g}" for c in cols]
         link = ", ".join(f"{c}={v}" for c, v in zip(cols, values, strict=True))
-        lines = measurements.attrs.get("lines")
-        where = (f"{measurements.attrs.get('source', 'measurements')}, line {lines[i]}"
-                 if lines is not None and len(lines) == len(meas) else f"row {i}")
+        from seethrough.measurements import describe_rows
+
+        where = describe_rows(measurements, i)
         msg = (
             f"measurements: expected a baseline measurement on every link, got none for "
             f"{where} ({link}); {missing.size} row(s) unmatched in all"

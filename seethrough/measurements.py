@@ -46,6 +46,7 @@ __all__ = [
     "OPTIONAL_COLUMNS",
     "REQUIRED_COLUMNS",
     "check_measurements",
+    "describe_rows",
     "measurement_frame",
     "read_measurements",
     "to_arrays",
@@ -229,6 +230,21 @@ def check_measurements(name: str, df: Any) -> pd.DataFrame:
             )
             raise ValueError(msg)
     return df
+
+
+def describe_rows(df: pd.DataFrame, rows: Any, *, limit: int = 5) -> str:
+    """Where rows of a measurement frame came from: ``"m.csv, line 7"``, ``"m.csv lines 3,
+    7, ..."``, or ``"row 2"`` / ``"rows 0, 4"`` for a frame not read from a file."""
+    rows = np.atleast_1d(np.asarray(rows, dtype=np.int64))
+    more = ", ..." if rows.size > limit else ""
+    lines = df.attrs.get("lines")
+    if lines is not None and len(lines) == len(df):
+        shown = ", ".join(str(int(lines[i])) for i in rows[:limit])
+        source = df.attrs.get("source", "the measurements")
+        return (f"{source}, line {shown}" if rows.size == 1
+                else f"{source} lines {shown}{more}")
+    shown = ", ".join(str(int(i)) for i in rows[:limit])
+    return f"row {shown}" if rows.size == 1 else f"rows {shown}{more}"
 
 
 def measurement_frame(

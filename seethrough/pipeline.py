@@ -877,18 +877,6 @@ def _wireless_stage(
     return info
 
 
-def _link_names(wl: dict[str, Any], rows: np.ndarray) -> str:
-    """``"file.csv lines 3, 7, ..."`` (or ``"measurements 0, 4, ..."``) for rows of the links."""
-    frame = wl.get("frame")
-    shown = rows[:5]
-    more = ", ..." if rows.size > 5 else ""
-    lines = None if frame is None else frame.attrs.get("lines")
-    if lines is not None and len(lines) == len(frame):
-        where = frame.attrs.get("source", "the measurements")
-        return f"{where} lines {', '.join(str(int(lines[i])) for i in shown)}{more}"
-    return f"measurements {', '.join(str(int(i)) for i in shown)}{more}"
-
-
 def _check_rays_cross(A: Any, grid: Grid, wl: dict[str, Any]) -> None:
     """Links whose segment misses the grid: an error if all do; measured ones are named."""
     import warnings
@@ -904,8 +892,11 @@ def _check_rays_cross(A: Any, grid: Grid, wl: dict[str, Any]) -> None:
         raise ValueError(msg)
     if wl.get("frame") is None:
         return  # simulated links clipped past a corner: the sampler's choice, not an error
+    from seethrough.measurements import describe_rows
+
     warnings.warn(f"wireless: {missed.size} of {A.shape[0]} links miss the grid ({box} m) and "
-                  f"carry no information: {_link_names(wl, missed)}", UserWarning, stacklevel=3)
+                  f"carry no information: {describe_rows(wl['frame'], missed)}", UserWarning,
+                  stacklevel=3)
 
 
 def _check_solved(r: Any, method: str, kind: str) -> None:

@@ -150,3 +150,13 @@ def test_file_errors_found_after_reading_name_the_line(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match=r"none for .*m\.csv, line 3 \(tx_x=0, tx_y=0, "
                        r"rx_x=2, rx_y=1\); 1 row\(s\) unmatched"):
         center_with_baseline(ms.read_measurements(path), ms.read_measurements(base))
+
+
+def test_describe_rows_names_file_lines_or_row_numbers(tmp_path: Path) -> None:
+    path = tmp_path / "m.csv"
+    path.write_text("tx_x,tx_y,rx_x,rx_y,rssi\n\n0,0,1,1,-40\n0,0,2,1,-41\n0,0,3,1,-42\n")
+    df = ms.read_measurements(path)  # a blank line 2: data on lines 3-5
+    assert ms.describe_rows(df, 1) == f"{path}, line 4"
+    assert ms.describe_rows(df, [0, 2], limit=1) == f"{path} lines 3, ..."
+    plain = ms.measurement_frame(np.zeros((3, 2)), np.ones((3, 2)), np.zeros(3))
+    assert ms.describe_rows(plain, [0, 2]) == "rows 0, 2"

@@ -192,6 +192,18 @@ class PosteriorEngine:
             return self._cell_space(sigma, active, float(sigma0))
         return self._measurement_space(sigma, float(sigma0))
 
+    def floored_rays(self, post: Posterior, sigma: np.ndarray) -> int:
+        """Rays the pivot floor left out of a measurement-space posterior, repeats aside.
+
+        (An exact repeat of a kept ray adds only the noise it averages, which a σ₀²
+        below the floor does not resolve; rays that meet no active cell are not counted.)
+        """
+        if post.form != "measurement" or not self.m:
+            return 0
+        support = self._row_support(sigma)
+        live = int(np.count_nonzero(support))
+        return max(live - int(np.count_nonzero(support & self._repeat)) - post.rank, 0)
+
     def _prior_only(self, sigma0: float) -> Posterior:
         """Every cell pinned to 0: α̂ = 0, Σ = 0, C = σ₀² I."""
         m, y = self.m, self.y
@@ -528,7 +540,7 @@ class PosteriorEngine:
             Us, sv, Vt = np.zeros((m, 0)), np.zeros(0), np.zeros((0, sP.size))
         order = np.argsort(sv)  # ascending, as eigh gave them
         sv, V, Us = sv[order], Vt[order].T, Us[:, order]
-        if V.shape[1] < sP.size:  # p > m cannot happen here (p < m), kept for safety
+        if V.shape[1] < sP.size:  # p > m (form="cell" forced): add the null space of H
             V = np.hstack([sla.null_space(Vt).reshape(sP.size, -1), V])
             Us = np.hstack([np.zeros((m, V.shape[1] - Us.shape[1])), Us])
             sv = np.concatenate([np.zeros(V.shape[1] - sv.size), sv])

@@ -330,6 +330,12 @@ class AffineProjector:
         The factor is accepted when the least-norm fit ``Aᵀ(AAᵀ)⁻¹b`` meets
         ``b`` to this relative accuracy (a sound factor: about 1e-15);
         otherwise :class:`UnreliableFactor` is raised.
+
+    Attributes
+    ----------
+    accepted_residual : float
+        ‖A x − b‖ over all rows at the least-norm fit of the kept rows: what the
+        rows dropped as consistent still miss (0 when none was dropped).
     """
 
     def __init__(
@@ -377,6 +383,13 @@ class AffineProjector:
                 if not res <= check_rtol:
                     raise UnreliableFactor(res, m - self.rows.size)
         self.n_dropped = m - self.rows.size
+        # ‖A x − b‖ over all rows at the least-norm fit x of the kept ones: the mismatch
+        # of the dropped rows accepted as consistent (up to consistency_rtol), which every
+        # point of the kept rows' affine set carries.
+        self.accepted_residual = 0.0
+        if self.n_dropped and self.gram is not None and self.b.size:
+            x_ls = self.AT @ self.gram._apply(self.b)  # not counted (runs stay unchanged)
+            self.accepted_residual = float(np.linalg.norm(A @ x_ls - b))
 
     def _adopt(self, A1, b1, nonempty, keep, factor, slots) -> None:
         self.rows = nonempty[keep]

@@ -476,13 +476,8 @@ def bcs(
                       f"σ_k {float(used_sigma.max(initial=0.0)):.3g}); x is not a usable map "
                       "(try update='fast', a smaller zeta or fewer iterations)",
                       RuntimeWarning, stacklevel=3)
-    support = engine._row_support(used_sigma) if m else np.zeros(0, dtype=bool)
-    live = int(np.count_nonzero(support))
-    # Rays the pivot floor left out, other than exact repeats of kept rays (a repeat
-    # adds only the noise it averages, which σ₀² below the floor does not resolve).
-    floored = (max(live - int(np.count_nonzero(support & engine._repeat)) - post.rank, 0)
-               if post.form == "measurement" else 0)
-    info["floored_rays"] = floored
+    live = int(np.count_nonzero(engine._row_support(used_sigma))) if m else 0
+    floored = info["floored_rays"] = engine.floored_rays(post, used_sigma)
     if status == MAX_ITER:
         warn_not_converged(name, max_iter, f"max |log σ ratio| = {change:.3g} ≥ tol = {tol:g}",
                            stacklevel=4)  # through the single_threaded wrapper

@@ -373,9 +373,7 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
     if constraint != "penalty" and not (np.isfinite(x_end).all() and solver.feasible(x_end)):
         # No feasible point was reached: decide whether there is one at all (only here,
         # where it is otherwise unknown, so runs that succeed pay nothing for it).
-        rows = solver.proj.rows if constraint == "equality" else None
-        why = _no_feasible_point(A, b, grid, zero=zero, constraint=constraint, eps=eps,
-                                 nonneg=nonneg, rows=rows)
+        why = _no_feasible_point(solver, nonneg=nonneg)
         if why is not None:
             return Solution(x=np.full(grid.shape, np.nan), objective=math.nan,
                             status=INFEASIBLE, n_iter=result["n_iter"],
@@ -447,47 +445,44 @@ def _rays_without_unknowns(A, b, grid, *, zero, constraint, eps, mu, t_start
     return solution(OPTIMAL, 0.0, "no ray meets an unknown cell: f = 0 is optimal")
 
 
-def _no_feasible_point(A, b, grid, *, zero, constraint, eps, nonneg, rows=None
-                       ) -> str | None:
+def _no_feasible_point(solver: _ADMM, *, nonneg: bool) -> str | None:
     """Why no f satisfies the data constraint (and f ≥ 0), or ``None`` if some f does.
 
-    Equality with ``nonneg``: an LP feasibility problem (HiGHS through
-    ``scipy.optimize.linprog``) on the rows the projector kept (``rows``; the
-    others were accepted as consistent combinations of them, and HiGHS's
-    absolute tolerance would refuse their accepted mismatch at a large scale of
-    b).  Ball: the least residual min ‖Af − b‖ (over f ≥ 0 with ``nonneg``,
-    ``scipy.optimize.lsq_linear``) against eps, trusted only when the fit
-    converged.  (Equality without ``nonneg`` is decided by the projector's
-    consistency check.)
+    On the solver's (scaled) arrays.  Equality with ``nonneg``: an LP
+    feasibility problem (HiGHS through ``scipy.optimize.linprog``) on the rows
+    the projector kept (the others were accepted as consistent combinations of
+    them, and HiGHS's absolute tolerance would refuse their accepted mismatch
+    at a large scale of b).  Ball: the least residual min ‖Af − b‖ (over f ≥ 0
+    with ``nonneg``, ``scipy.optimize.lsq_linear``) against eps, trusted only
+    when the fit converged.  (Equality without ``nonneg`` is decided by the
+    projector's consistency check.)
     """
     from scipy.optimize import linprog, lsq_linear
 
-    keep = np.ones(grid.n, dtype=bool) if zero is None else ~zero.ravel()
-    A_u = sp.csr_array(A)[:, np.flatnonzero(keep)]
-    if constraint == "equality":
+    if solver.constraint == "equality":
         if not nonneg:
             return None
-        if rows is not None:
-            A_u, b = sp.csr_array(A_u[rows]), b[rows]
-        res = linprog(np.zeros(A_u.shape[1]), A_eq=A_u, b_eq=b, bounds=(0, None),
+        A_k, b_k = solver.proj.A, solver.proj.b
+        res = linprog(np.zeros(A_k.shape[1]), A_eq=A_k, b_eq=b_k, bounds=(0, None),
                       method="highs")
         if res.status == 2:
             return ("no f >= 0 satisfies A f = b (HiGHS: the LP feasibility problem is "
                     "infeasible): the data need negative values; drop nonneg or use "
                     "constraint='ball'")
         return None
+    A_u, b_u = solver.A_u, solver.b
     bounds = (0.0, np.inf) if nonneg else (-np.inf, np.inf)
     small = A_u.shape[0] * A_u.shape[1] <= 4e7  # dense: 320 MB at most
-    fit = lsq_linear(A_u.toarray() if small else A_u, b, bounds=bounds, tol=1e-12,
+    fit = lsq_linear(A_u.toarray() if small else A_u, b_u, bounds=bounds, tol=1e-12,
                      lsq_solver="exact" if small else "lsmr", max_iter=10000,
                      lsmr_maxiter=None if small else 10 * A_u.shape[1])
     if fit.status <= 0:
         return None  # not converged: no verdict
-    r = float(np.linalg.norm(A_u @ fit.x - b))
-    if r > eps * (1 + 1e-6) + 1e-12 * max(float(np.linalg.norm(b)), 1e-300):
+    r = float(np.linalg.norm(A_u @ fit.x - b_u))
+    if r > solver.eps * (1 + 1e-6) + 1e-12 * max(float(np.linalg.norm(b_u)), 1e-300):
         return (f"the least residual min ‖A f − b‖{' over f >= 0' if nonneg else ''} is "
-                f"{r:.6g} > eps = {eps:.6g}: no f is feasible; raise eps or use "
-                "constraint='penalty'")
+                f"{r * solver.a_scale:.6g} > eps = {solver.eps * solver.a_scale:.6g}: no f is "
+                "feasible; raise eps or use constraint='penalty'")
     return None
 
 
@@ -553,13 +548,9 @@ class _ADMM:
         self._x_ls = None
         self._pn_b = None
         # Equality: the rows dropped as dependent keep the mismatch the projector accepted
-        # as consistent (up to 1e-7 of max|b|), the same at every point of the kept rows'
-        # affine set, so feasibility allows it (otherwise data inconsistent at 1e-9-1e-7
-        # ran to max_iter with no point ever feasible).
-        self._eq_slack = 0.0
-        if self.constraint == "equality" and self.proj.n_dropped and self.proj.gram is not None:
-            x_ls = self.proj.AT @ self.proj.gram._apply(self.proj.b)  # not a counted solve
-            self._eq_slack = self.data_residual(x_ls)
+        # as consistent (up to 1e-7 of max|b|), so feasibility allows it (otherwise data
+        # inconsistent at 1e-9-1e-7 ran to max_iter with no point ever feasible).
+        self._eq_slack = self.proj.accepted_residual if self.constraint == "equality" else 0.0
         self._n_candidates = 0  # stalled nonneg candidates seen, for the support back-off
         self._next_support = 0
         self.AT_eff = sp.csr_array(self.A_eff.T)
