@@ -31,7 +31,17 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csg
 import scipy.sparse.linalg as spla
 
+from seethrough.solvers._sparse_cholesky import SparseCholesky
 from seethrough.solvers._tv_kernels import LaplacianSolver, grad_adjoint
+
+# The Laplacian is factored by SparseCholesky when its predicted work (Σ column counts²)
+# is at most this many per cell: measured, the numba factor runs at about 1 GFLOP/s and
+# SuperLU takes 1.3-2.4 µs per cell at 64²-256², so this keeps the own factor to at most
+# about half of SuperLU's time (64² faces: 1.5e6 against 2.7e6; 128²: 2.5e7 against 1.1e7).
+_OWN_FACTOR_FLOPS_PER_CELL = 650.0
+# ... and is not tried above this many cells (its symbolic analysis would be wasted: the
+# envelope's work per cell grows like √n, 370 at 4,096 cells and 1,500 at 16,384).
+_OWN_FACTOR_MAX_CELLS = 10_000
 
 
 def dual_value(y: np.ndarray, b: np.ndarray, constraint: str, eps: float, mu: float) -> float:
@@ -116,13 +126,11 @@ class Repairer:
         gs = edge_matrix(shape, periodic, keep, edges)
         self.gs = gs
         lap = sp.csc_array(gs.T @ gs)
-        # Components among unknown cells joined by the chosen edges; a component is
-        # grounded (nonsingular) if one of its edges leads to a zero cell (a row of
-        # gs with a single entry).
+        # Components among unknown cells joined by the chosen edges (the off-diagonal
+        # pattern of the Laplacian); a component is grounded (nonsingular) if one of its
+        # edges leads to a zero cell (a row of gs with a single entry).
         nnz_row = np.diff(gs.indptr)
-        inc = sp.csr_array(gs != 0).astype(np.int8)
-        adj = sp.csr_array(inc.T @ inc)
-        ncomp, comp = csg.connected_components(adj, directed=False)
+        ncomp, comp = csg.connected_components(lap, directed=False)
         grounded = np.zeros(ncomp, dtype=bool)
         single = np.flatnonzero(nnz_row == 1)
         if single.size:
@@ -136,11 +144,20 @@ class Repairer:
         self.singular = ~grounded
         diag = np.zeros(keep.size)
         diag[roots] = 1.0
-        # The grounded Laplacian is symmetric positive definite: no pivoting is needed, and
-        # SuperLU's symmetric mode keeps the minimum-degree order on the diagonal
-        # (measured at 64²: solves 0.30 -> 0.15 ms, factor 5.8 -> 5.1 ms).
-        self.lu = spla.splu(sp.csc_array(lap + sp.diags_array(diag)), permc_spec="MMD_AT_PLUS_A",
-                            diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+        grounded_lap = sp.csc_array(lap + sp.diags_array(diag))
+        # The grounded Laplacian is symmetric positive definite: Cholesky.  Small ones are
+        # factored here (measured at 64², a face of 7,664 edges: 1.7 ms against SuperLU's
+        # 5.4 ms, solves 0.15 ms either way); where the envelope order's work would exceed
+        # about half of SuperLU's time (it grows like n^1.5), SuperLU's symmetric mode with
+        # its minimum-degree order (0.30 -> 0.15 ms per solve at 64² against the default).
+        own = SparseCholesky(grounded_lap) if keep.size <= _OWN_FACTOR_MAX_CELLS else None
+        if own is not None and own.flops <= _OWN_FACTOR_FLOPS_PER_CELL * keep.size:
+            own.factor()
+            self._solve = own.solve
+        else:
+            lu = spla.splu(grounded_lap, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                           options={"SymmetricMode": True})
+            self._solve = lu.solve
 
     def correction(self, t_u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``δ`` (2, ny, nx) with ``(Gᵀδ)_u ≈ t`` and the per-root imbalance left over."""
@@ -152,7 +169,7 @@ class Repairer:
             from seethrough.solvers._tv_kernels import grad
 
             return grad(phi, self.periodic), imbalance
-        phi = self.lu.solve(t_u)
+        phi = self._solve(t_u)
         delta = np.zeros(2 * ny * nx)
         delta[self.edges] = self.gs @ phi
         return delta.reshape(2, ny, nx), phi[self.singular_roots]

@@ -142,6 +142,10 @@ def _normal(A: sp.csr_array, AT: sp.csr_array, h: np.ndarray, *, shift: float = 
     return out + shift * h if shift else out
 
 
+SWITCH_SOLVES = 100
+"""Gram solves after which :class:`GramSolver` turns its factor into the explicit inverse
+(at least; m / 80 for m above 8,000 rows)."""
+
 _REFINED = 1e-14
 """Iterative refinement stops once the residual is this small relative to the right-hand side."""
 
@@ -156,11 +160,14 @@ class GramSolver:
     (``_lapack_pair.symv_upper``), which reads the triangle once instead of
     twice, on both cores.  Measured on 2 cores: m = 614, 0.055 → 0.018 ms per
     solve; m = 2,458, 1.8 → 0.53 ms; m = 9,830, 55 → 17 ms.  The switch comes
-    after ``40 + m / 80`` solves, about when the solves saved would have paid
-    for the inverse (2 ms at m = 614, 90 ms at 2,458, 5.7 s at 9,830:
-    break-even after about 55, 70 and 150 solves), so a run never pays more
-    than about twice the better of the two choices; it depends only on the
-    count, so runs are reproducible.  The product runs on both cores or on one,
+    after ``max(SWITCH_SOLVES, m / 80)`` solves (100 up to m = 8,000), about when
+    the solves saved would have paid for the inverse (measured side by side, with
+    the thread choice: 0.9-1.3 ms at m = 346, 3.7-4.3 ms at 614, 96-106 ms at
+    2,458, 5.2 s at 9,830; break-even after 110-134, 80-186, 76-98 and 124
+    solves; below about 200 rows the product is no faster than the factor and
+    the switch hardly matters), so a run never pays more than about twice the
+    better of the two choices; it depends only on the count, so runs are
+    reproducible.  The product runs on both cores or on one,
     whichever has been faster lately in the process (``_threads.shared_choice``:
     with another job on the second core the two-task product waits for it,
     7.7 ms instead of 0.05 at m = 614); both give the same bits.
@@ -180,7 +187,7 @@ class GramSolver:
         self.slots = slots
         self.explicit = False
         self.calls = 0
-        self.switch_at = 40 + U.shape[0] // 80 if switch else math.inf
+        self.switch_at = max(SWITCH_SOLVES, U.shape[0] // 80) if switch else math.inf
         # The two-task product stalls when the second core is busy (see _threads); the
         # choice is learnt across the solves of a process, not again in each.
         self.threads = shared_choice("gram product", U.shape[0])
