@@ -230,3 +230,25 @@ def test_gram_solver_switches_early_when_enough_solves_are_announced() -> None:
     kept = GramSolver(U, lambda h: M @ h, switch=False)  # the ridge fit's: never switches
     kept.expect(10**6)
     assert not kept.explicit
+
+
+def test_graph_projection_is_the_dense_euclidean_projection() -> None:
+    # The nearest (v, t) with t = A v to (q, r): v = (I + AᵀA)⁻¹(q + Aᵀr), written densely;
+    # t comes from the solve (r − c), not from a product with A, so it must equal A v to
+    # rounding both with the factor and after the switch to the explicit inverse.
+    from seethrough.solvers._tv_data import GraphProjector
+
+    grid = Grid((10, 10))
+    tx, rx = sample(grid, "random", m=30, seed=3)
+    A = sp.csr_array(ray_matrix(grid, tx, rx))
+    A = sp.csr_array(sp.vstack([A, A[:2]]))  # duplicate rays: I + AAᵀ stays definite
+    proj = GraphProjector(A, direct=True)
+    rng = np.random.default_rng(4)
+    Ad = A.toarray()
+    for _ in range(proj.gram.switch_at + 2):
+        q, r = rng.standard_normal(A.shape[1]), rng.standard_normal(A.shape[0])
+        v, t = proj.project(q, r)
+    assert proj.gram.explicit
+    v_ref = np.linalg.solve(np.eye(A.shape[1]) + Ad.T @ Ad, q + Ad.T @ r)
+    np.testing.assert_allclose(v, v_ref, rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(t, Ad @ v, rtol=1e-9, atol=1e-11)

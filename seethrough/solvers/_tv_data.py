@@ -492,7 +492,11 @@ class GraphProjector:
     def project(self, q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         rhs = r - self.A @ q
         if self.direct:
-            c = self.gram.solve(rhs)  # t = A v is exact whatever the accuracy of c
+            c = self.gram.solve(rhs)
+            # (I + AAᵀ)c = r − Aq gives A v = Aq + AAᵀc = r − c: no product with A.  With
+            # the explicit inverse c is accurate to κ(I + AAᵀ)·eps only, and t then misses
+            # A v by as much; the points returned are checked against the exact product.
+            return q + self.AT @ c, r - c
         else:
             m = self.A.shape[0]
             op = spla.LinearOperator((m, m), matvec=lambda c: c + self.A @ (self.AT @ c),
