@@ -701,6 +701,37 @@ def test_runs_without_a_feasible_point_say_whether_one_exists() -> None:
     assert ok.status != INFEASIBLE
 
 
+@pytest.mark.parametrize("case", ["equality", "ball", "ball-nonneg"])
+def test_infeasible_data_are_found_early_not_after_max_iter(case) -> None:
+    """With no feasible point after a few hundred iterations the run asks once whether one
+    exists; infeasible data then stop there (they ran all 5,000 iterations before), with
+    cvxpy's verdict.  The non-negative ball used to end max_iter: the bounded trust-region
+    fit stalled above the least residual, Lawson-Hanson NNLS reaches it."""
+    grid, A, alpha, _ = _instance(7, 8, 8, 0.3)
+    b = A @ alpha.ravel()
+    A2 = sp.vstack([A, A[[2]]]).tocsr()  # one ray measured twice, 0.5 apart
+    b2 = np.append(b, b[2] + 0.5)
+    if case == "equality":
+        args, kw = (A, -b), {"nonneg": True}
+    else:
+        args, kw = (A2, b2), {"constraint": "ball", "eps": 0.1, "nonneg": case == "ball-nonneg"}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        out = tv(*args, grid, **kw)
+    assert out.status == INFEASIBLE and out.n_iter < 1000, (out.status, out.n_iter)
+    assert np.isnan(out.x).all()
+    with pytest.raises(formulations.InfeasibleProblemError):
+        formulations.tv(*args, grid, **kw)
+    if case != "equality":
+        # The least residual in the message: the two copies split the difference, 0.5/√2
+        # (with f >= 0 as well: the NNLS optimum, where the trust-region fit stopped higher).
+        assert "0.3535" in out.info["message"]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            late = tv(*args, grid, max_iter=200, **kw)  # the end-of-run check decides
+        assert late.status == INFEASIBLE
+
+
 @pytest.mark.parametrize("norm", ["anisotropic", "isotropic"])
 def test_ball_that_holds_the_zero_map_is_solved_at_once(norm) -> None:
     grid, A, alpha, _ = _instance(8, 6, 6, 0.4)

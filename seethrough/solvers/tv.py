@@ -73,6 +73,10 @@ _RELAX = 1.6  # over-relaxation of ADMM (Eckstein & Bertsekas 1992), 1.5-1.8 is 
 _CHECK_EVERY = 10  # iterations between certificate / polish attempts
 _BALANCE_EVERY = 10  # iterations between penalty adaptations (residual balancing)
 _SIGMA_RATIO = 1.0  # sigma / rho of the data split (measured: 0.3-10 change little)
+_FEASIBILITY_AT = 300
+"""A run with no feasible point after this many iterations asks once whether one exists
+(:func:`_no_feasible_point`): infeasible data used to run all ``max_iter`` iterations first
+(5,000 iterations, 0.4-4 s on 8 × 8 and 32 × 32 problems)."""
 _SETTLED_GAP = 0.05  # nonneg: the relaxation is near its optimum ...
 _BINDING = 1e-2  # ... and f >= 0 binds: stop it and go on with the bound
 _SUPPORT_MAX_ENTRIES = 5e7  # dense A_F of the support point: at most 400 MB
@@ -188,8 +192,10 @@ def tv(
         inconsistent equality system: ``info["message"]`` suggests
         ``constraint="ball"``; a ball whose rays that meet no unknown cell
         alone exceed eps; no unknown cell and data that f = 0 does not meet;
-        after a run that reached no feasible point: non-negative equality data
-        that need negative values, a ball smaller than the least residual)
+        when a run reaches no feasible point: non-negative equality data
+        that need negative values, a ball smaller than the least residual;
+        asked after 300 iterations with none, cheaply (HiGHS's presolve, dense
+        fits of small problems), and fully at the end of such a run)
         or ``"error"`` with a ``RuntimeWarning`` (the
         Cholesky factor of ``A Aᵀ`` does not reproduce the data: rays dependent
         to within rounding, beyond what its rank detection resolves; or
@@ -342,6 +348,8 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
         budget = max(min(max_iter, 50), max_iter // 4)
         relaxed = solver.run(x0=x0, max_iter=budget, callback=callback, stop_if_negative=True)
         x_r = relaxed["x"]
+        # A verdict on the relaxation holds for f >= 0 only when it says "infeasible".
+        solver._infeasible = solver._infeasible or None
         top = float(np.abs(x_r).max(initial=0.0))
         solver.nonneg = True
         solver._x_ls = None
@@ -358,6 +366,8 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
                    if feasible and math.isfinite(lb) else math.inf)
             relaxed["gap"] = relaxed["info"]["gap"] = gap
             result = relaxed
+        elif relaxed["info"]["infeasible"]:
+            result = relaxed  # no f at all fits the data: none with f >= 0 either
         elif relaxed["converged"] and x_r.min(initial=0.0) >= -1e-9 * max(top, 1e-300):
             x_r = np.maximum(x_r, 0.0)
             relaxed["x"] = x_r
@@ -372,8 +382,10 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
     x_end = result["x"]
     if constraint != "penalty" and not (np.isfinite(x_end).all() and solver.feasible(x_end)):
         # No feasible point was reached: decide whether there is one at all (only here,
-        # where it is otherwise unknown, so runs that succeed pay nothing for it).
-        why = _no_feasible_point(solver, nonneg=nonneg)
+        # where it is otherwise unknown, so runs that succeed pay nothing for it), unless
+        # the run's early question (after _FEASIBILITY_AT iterations with none, cheap
+        # verdicts only) already found that there is none.
+        why = result["info"]["infeasible"] or _no_feasible_point(solver, nonneg=nonneg)
         if why is not None:
             return Solution(x=np.full(grid.shape, np.nan), objective=math.nan,
                             status=INFEASIBLE, n_iter=result["n_iter"],
@@ -445,7 +457,7 @@ def _rays_without_unknowns(A, b, grid, *, zero, constraint, eps, mu, t_start
     return solution(OPTIMAL, 0.0, "no ray meets an unknown cell: f = 0 is optimal")
 
 
-def _no_feasible_point(solver: _ADMM, *, nonneg: bool) -> str | None:
+def _no_feasible_point(solver: _ADMM, *, nonneg: bool, early: bool = False) -> str | None:
     """Why no f satisfies the data constraint (and f ≥ 0), or ``None`` if some f does.
 
     On the solver's (scaled) arrays.  Equality with ``nonneg``: an LP
@@ -455,16 +467,20 @@ def _no_feasible_point(solver: _ADMM, *, nonneg: bool) -> str | None:
     at a large scale of b).  Ball: the least residual min ‖Af − b‖ (over f ≥ 0
     with ``nonneg``, ``scipy.optimize.lsq_linear``) against eps, trusted only
     when the fit converged.  (Equality without ``nonneg`` is decided by the
-    projector's consistency check.)
+    projector's consistency check.)  ``early`` (asked during a run that may still
+    find a point): only the cheap verdicts, HiGHS's presolve (the full LP took
+    0.8 s at 64² and over 3 minutes at 128² on feasible data) and dense fits of
+    at most 4e6 entries (Lawson-Hanson NNLS: 2 s at 64²); otherwise no verdict,
+    and the run goes on.
     """
-    from scipy.optimize import linprog, lsq_linear
+    from scipy.optimize import linprog, lsq_linear, nnls
 
     if solver.constraint == "equality":
         if not nonneg:
             return None
         A_k, b_k = solver.proj.A, solver.proj.b
         res = linprog(np.zeros(A_k.shape[1]), A_eq=A_k, b_eq=b_k, bounds=(0, None),
-                      method="highs")
+                      method="highs", options={"maxiter": 0} if early else {})
         if res.status == 2:
             return ("no f >= 0 satisfies A f = b (HiGHS: the LP feasibility problem is "
                     "infeasible): the data need negative values; drop nonneg or use "
@@ -472,13 +488,24 @@ def _no_feasible_point(solver: _ADMM, *, nonneg: bool) -> str | None:
         return None
     A_u, b_u = solver.A_u, solver.b
     bounds = (0.0, np.inf) if nonneg else (-np.inf, np.inf)
-    small = A_u.shape[0] * A_u.shape[1] <= 4e7  # dense: 320 MB at most
-    fit = lsq_linear(A_u.toarray() if small else A_u, b_u, bounds=bounds, tol=1e-12,
-                     lsq_solver="exact" if small else "lsmr", max_iter=10000,
-                     lsmr_maxiter=None if small else 10 * A_u.shape[1])
-    if fit.status <= 0:
-        return None  # not converged: no verdict
-    r = float(np.linalg.norm(A_u @ fit.x - b_u))
+    small = A_u.shape[0] * A_u.shape[1] <= (4e6 if early else 4e7)  # dense: 320 MB at most
+    if early and not small:
+        return None
+    if nonneg and small:
+        # Lawson-Hanson's active set (scipy's nnls) ends at the exact minimiser; the
+        # bounded trust-region fit stalled short of it (status -1 on an 8 × 8 problem).
+        try:
+            x_fit = nnls(A_u.toarray(), b_u, maxiter=50 * A_u.shape[1])[0]
+        except RuntimeError:
+            return None  # no verdict
+    else:
+        fit = lsq_linear(A_u.toarray() if small else A_u, b_u, bounds=bounds, tol=1e-12,
+                         lsq_solver="exact" if small else "lsmr", max_iter=10000,
+                         lsmr_maxiter=None if small else 10 * A_u.shape[1])
+        if fit.status <= 0:
+            return None  # not converged: no verdict
+        x_fit = fit.x
+    r = float(np.linalg.norm(A_u @ x_fit - b_u))
     if r > solver.eps * (1 + 1e-6) + 1e-12 * max(float(np.linalg.norm(b_u)), 1e-300):
         return (f"the least residual min ‖A f − b‖{' over f >= 0' if nonneg else ''} is "
                 f"{r * solver.a_scale:.6g} > eps = {solver.eps * solver.a_scale:.6g}: no f is "
@@ -557,6 +584,9 @@ class _ADMM:
         self.lap = LaplacianSolver(self.shape, self.periodic)
         self._repairer: Repairer | None = None
         self._gap_floor = 0.0  # set by run() from its starting point
+        # The early verdict of _no_feasible_point, asked once during a run: None (not
+        # asked), "" (a point exists, or no cheap verdict) or why none exists.
+        self._infeasible: str | None = None
 
     def repairer(self) -> Repairer:
         if self._repairer is None:
@@ -882,6 +912,10 @@ class _ADMM:
                 else:
                     self._check(best, v=v, z=rho * uw, lam_v=sigma * uv, w=w, do_polish=False)
                 gap_now = best["gap"]
+                if (not math.isfinite(best["obj"]) and it >= _FEASIBILITY_AT
+                        and self.constraint != "penalty" and self._infeasible is None):
+                    self._infeasible = _no_feasible_point(self, nonneg=self.nonneg,
+                                                          early=True) or ""
                 if best["gap"] <= self.tol:
                     converged = True
                 elif stop_if_negative and best["gap"] <= _SETTLED_GAP:
@@ -890,7 +924,7 @@ class _ADMM:
             hist["gap"].append(gap_now)
             if callback is not None:
                 callback(it, v.copy())
-            if converged or binding:
+            if converged or binding or self._infeasible:
                 break
             # ---- residual balancing
             if it % _BALANCE_EVERY == 0:
@@ -925,6 +959,7 @@ class _ADMM:
             "pivoted_factor": bool(getattr(self.proj, "pivoted", False)),
             "rho": rho,
             "breakdown": breakdown,
+            "infeasible": self._infeasible or None,
         }
         history = pd.DataFrame(hist)
         return {"x": x, "objective": objective, "n_iter": it, "converged": converged,
