@@ -98,3 +98,21 @@ def test_empty_and_edgeless_systems() -> None:
     delta, imbalance = rep.correction(np.arange(6.0))
     assert not delta.any()
     np.testing.assert_array_equal(imbalance, np.arange(6.0))  # t itself: nothing to move
+
+
+def test_repairer_falls_back_to_superlu_when_the_own_factor_fails(monkeypatch) -> None:
+    def refuse(self):
+        msg = "pivot lost"
+        raise np.linalg.LinAlgError(msg)
+
+    monkeypatch.setattr(SparseCholesky, "factor", refuse)
+    shape = (9, 9)
+    keep = np.arange(81)
+    edges = _face_edges(shape, True, 2)
+    rep = Repairer(shape, True, keep, edges)
+    G = edge_matrix(shape, True, keep, edges).toarray()
+    t = np.random.default_rng(0).standard_normal(81)
+    for c in np.flatnonzero(rep.singular):
+        t[rep.components == c] -= t[rep.components == c].mean()
+    delta, _ = rep.correction(t)
+    np.testing.assert_allclose(delta.ravel()[edges], np.linalg.pinv(G.T) @ t, atol=1e-10)

@@ -152,7 +152,13 @@ class Repairer:
         # its minimum-degree order (0.30 -> 0.15 ms per solve at 64² against the default).
         own = SparseCholesky(grounded_lap) if keep.size <= _OWN_FACTOR_MAX_CELLS else None
         if own is not None and own.flops <= _OWN_FACTOR_FLOPS_PER_CELL * keep.size:
-            own.factor()
+            try:
+                own.factor()
+            except np.linalg.LinAlgError:  # a pivot lost to rounding: LU needs no sign
+                own = None
+        else:
+            own = None
+        if own is not None:
             self._solve = own.solve
         else:
             lu = spla.splu(grounded_lap, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
