@@ -471,7 +471,8 @@ def _no_feasible_point(solver: _ADMM, *, nonneg: bool, early: bool = False) -> s
     find a point): only the cheap verdicts, HiGHS's presolve (the full LP took
     0.8 s at 64² and over 3 minutes at 128² on feasible data) and dense fits of
     at most 4e6 entries (Lawson-Hanson NNLS: 2 s at 64²); otherwise no verdict,
-    and the run goes on.
+    and the run goes on.  At the end of a run the LP is solved in full up to
+    1e7 entries of A (presolve only above), the fits up to 4e7.
     """
     from scipy.optimize import linprog, lsq_linear, nnls
 
@@ -479,8 +480,10 @@ def _no_feasible_point(solver: _ADMM, *, nonneg: bool, early: bool = False) -> s
         if not nonneg:
             return None
         A_k, b_k = solver.proj.A, solver.proj.b
+        # The full LP only where it is affordable (64²: 0.8 s; 128²: no answer in 3 min).
+        presolve_only = early or A_k.shape[0] * A_k.shape[1] > 1e7
         res = linprog(np.zeros(A_k.shape[1]), A_eq=A_k, b_eq=b_k, bounds=(0, None),
-                      method="highs", options={"maxiter": 0} if early else {})
+                      method="highs", options={"maxiter": 0} if presolve_only else {})
         if res.status == 2:
             return ("no f >= 0 satisfies A f = b (HiGHS: the LP feasibility problem is "
                     "infeasible): the data need negative values; drop nonneg or use "
