@@ -464,15 +464,16 @@ def _no_feasible_point(solver: _ADMM, *, nonneg: bool, early: bool = False) -> s
     feasibility problem (HiGHS through ``scipy.optimize.linprog``) on the rows
     the projector kept (the others were accepted as consistent combinations of
     them, and HiGHS's absolute tolerance would refuse their accepted mismatch
-    at a large scale of b).  Ball: the least residual min ‖Af − b‖ (over f ≥ 0
-    with ``nonneg``, ``scipy.optimize.lsq_linear``) against eps, trusted only
-    when the fit converged.  (Equality without ``nonneg`` is decided by the
+    at a large scale of b).  Ball: the least residual min ‖Af − b‖ against
+    eps (dense least squares; over f ≥ 0 with ``nonneg``, Lawson-Hanson NNLS up
+    to 1e7 entries of A; above, ``scipy.optimize.lsq_linear`` with LSMR),
+    trusted only when the fit converged.  (Equality without ``nonneg`` is decided by the
     projector's consistency check.)  ``early`` (asked during a run that may still
     find a point): only the cheap verdicts, HiGHS's presolve (the full LP took
     0.8 s at 64² and over 3 minutes at 128² on feasible data) and dense fits of
     at most 4e6 entries (Lawson-Hanson NNLS: 2 s at 64²); otherwise no verdict,
     and the run goes on.  At the end of a run the LP is solved in full up to
-    1e7 entries of A (presolve only above), the fits up to 4e7.
+    1e7 entries of A (presolve only above), the dense fits up to 4e7.
     """
     from scipy.optimize import linprog, lsq_linear, nnls
 
@@ -491,17 +492,20 @@ def _no_feasible_point(solver: _ADMM, *, nonneg: bool, early: bool = False) -> s
         return None
     A_u, b_u = solver.A_u, solver.b
     bounds = (0.0, np.inf) if nonneg else (-np.inf, np.inf)
-    small = A_u.shape[0] * A_u.shape[1] <= (4e6 if early else 4e7)  # dense: 320 MB at most
+    entries = A_u.shape[0] * A_u.shape[1]
+    small = entries <= (4e6 if early else 4e7)  # dense: 320 MB at most
     if early and not small:
         return None
-    if nonneg and small:
+    if nonneg and entries <= (4e6 if early else 1e7):
         # Lawson-Hanson's active set (scipy's nnls) ends at the exact minimiser; the
-        # bounded trust-region fit stalled short of it (status -1 on an 8 × 8 problem).
+        # bounded trust-region fit stalled short of it (status -1 on an 8 × 8 problem; at
+        # 64², 81 s and a residual 90 times the minimum, against 2 s for nnls).
         try:
             x_fit = nnls(A_u.toarray(), b_u, maxiter=50 * A_u.shape[1])[0]
         except RuntimeError:
             return None  # no verdict
     else:
+        small = small and not nonneg  # bounded: the sparse fit, the dense one stalls
         fit = lsq_linear(A_u.toarray() if small else A_u, b_u, bounds=bounds, tol=1e-12,
                          lsq_solver="exact" if small else "lsmr", max_iter=10000,
                          lsmr_maxiter=None if small else 10 * A_u.shape[1])
