@@ -150,17 +150,16 @@ class Repairer:
         # 5.4 ms, solves 0.15 ms either way); where the envelope order's work would exceed
         # about half of SuperLU's time (it grows like n^1.5), SuperLU's symmetric mode with
         # its minimum-degree order (0.30 -> 0.15 ms per solve at 64² against the default).
-        own = SparseCholesky(grounded_lap) if keep.size <= _OWN_FACTOR_MAX_CELLS else None
-        if own is not None and own.flops <= _OWN_FACTOR_FLOPS_PER_CELL * keep.size:
-            try:
-                own.factor()
-            except np.linalg.LinAlgError:  # a pivot lost to rounding: LU needs no sign
-                own = None
-        else:
-            own = None
-        if own is not None:
-            self._solve = own.solve
-        else:
+        self._solve = None
+        if keep.size <= _OWN_FACTOR_MAX_CELLS:
+            own = SparseCholesky(grounded_lap)
+            if own.flops <= _OWN_FACTOR_FLOPS_PER_CELL * keep.size:
+                try:
+                    own.factor()
+                    self._solve = own.solve
+                except np.linalg.LinAlgError:  # a pivot lost to rounding: LU needs no sign
+                    pass
+        if self._solve is None:
             lu = spla.splu(grounded_lap, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                            options={"SymmetricMode": True})
             self._solve = lu.solve

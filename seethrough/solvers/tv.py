@@ -348,8 +348,6 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
         budget = max(min(max_iter, 50), max_iter // 4)
         relaxed = solver.run(x0=x0, max_iter=budget, callback=callback, stop_if_negative=True)
         x_r = relaxed["x"]
-        # A verdict on the relaxation holds for f >= 0 only when it says "infeasible".
-        solver._infeasible = solver._infeasible or None
         top = float(np.abs(x_r).max(initial=0.0))
         solver.nonneg = True
         solver._x_ls = None
@@ -493,10 +491,10 @@ def _no_feasible_point(solver: _ADMM, *, nonneg: bool, early: bool = False) -> s
     A_u, b_u = solver.A_u, solver.b
     bounds = (0.0, np.inf) if nonneg else (-np.inf, np.inf)
     entries = A_u.shape[0] * A_u.shape[1]
-    small = entries <= (4e6 if early else 4e7)  # dense: 320 MB at most
-    if early and not small:
+    dense_max = 4e6 if early else 4e7  # dense: 320 MB at most
+    if early and entries > dense_max:
         return None
-    if nonneg and entries <= (4e6 if early else 1e7):
+    if nonneg and entries <= min(dense_max, 1e7):
         # Lawson-Hanson's active set (scipy's nnls) ends at the exact minimiser; the
         # bounded trust-region fit stalled short of it (status -1 on an 8 × 8 problem; at
         # 64², 81 s and a residual 90 times the minimum, against 2 s for nnls).
@@ -505,10 +503,10 @@ def _no_feasible_point(solver: _ADMM, *, nonneg: bool, early: bool = False) -> s
         except RuntimeError:
             return None  # no verdict
     else:
-        small = small and not nonneg  # bounded: the sparse fit, the dense one stalls
-        fit = lsq_linear(A_u.toarray() if small else A_u, b_u, bounds=bounds, tol=1e-12,
-                         lsq_solver="exact" if small else "lsmr", max_iter=10000,
-                         lsmr_maxiter=None if small else 10 * A_u.shape[1])
+        dense = entries <= dense_max and not nonneg  # bounded: LSMR, the dense fit stalls
+        fit = lsq_linear(A_u.toarray() if dense else A_u, b_u, bounds=bounds, tol=1e-12,
+                         lsq_solver="exact" if dense else "lsmr", max_iter=10000,
+                         lsmr_maxiter=None if dense else 10 * A_u.shape[1])
         if fit.status <= 0:
             return None  # not converged: no verdict
         x_fit = fit.x
@@ -591,9 +589,7 @@ class _ADMM:
         self.lap = LaplacianSolver(self.shape, self.periodic)
         self._repairer: Repairer | None = None
         self._gap_floor = 0.0  # set by run() from its starting point
-        # The early verdict of _no_feasible_point, asked once during a run: None (not
-        # asked), "" (a point exists, or no cheap verdict) or why none exists.
-        self._infeasible: str | None = None
+        self._infeasible: str | None = None  # set by run()
 
     def repairer(self) -> Repairer:
         if self._repairer is None:
@@ -830,6 +826,10 @@ class _ADMM:
         best = {"x": self.primal_candidate(v), "obj": math.inf, "lb": -math.inf, "gap": math.inf,
                 "polished": False, "y": None}
         best["obj"] = self.objective(best["x"]) if self.feasible(best["x"]) else math.inf
+        # The early verdict of _no_feasible_point, asked at most once per run (the
+        # relaxation without f >= 0 and the stage with it ask separately): None (not
+        # asked), "" (a point exists, or no cheap verdict) or why none exists.
+        self._infeasible = None
         # Absolute floor of the relative gap (see the stopping rule of tv).
         self._gap_floor = 1e-9 * best["obj"] if math.isfinite(best["obj"]) else 0.0
         converged = False
