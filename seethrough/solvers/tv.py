@@ -43,6 +43,7 @@ from seethrough.solution import (
     Solution,
     warn_not_converged,
 )
+from seethrough.solvers import _tv_metric_split as metric_split
 from seethrough.solvers._blas import single_thread_blas
 from seethrough.solvers._tv_certificate import Repairer, certify, dual_value
 from seethrough.solvers._tv_data import (
@@ -74,6 +75,9 @@ _CHECK_EVERY = 10  # iterations between certificate / polish attempts
 _BALANCE_EVERY = 10  # iterations between penalty adaptations (residual balancing)
 _SIGMA_RATIO = 1.0  # sigma / rho of the data split (measured: 0.3-10 change little)
 _FEASIBILITY_AT = 300
+_SPLIT_AFTER = 100
+"""Iterations of the first stage before the second (equality, every cell unknown, no bound;
+see :func:`_equality_stages`).  Coordinated rays certify within 10-20."""
 """A run with no feasible point after this many iterations asks once whether one exists
 (:func:`_no_feasible_point`): infeasible data used to run all ``max_iter`` iterations first
 (5,000 iterations, 0.4-4 s on 8 × 8 and 32 × 32 problems)."""
@@ -249,6 +253,17 @@ def tv(
     continues from it with the split ``p = f ≥ 0``.  Dense linear algebra
     runs on one BLAS thread (see ``_blas``).
 
+    **Second stage for random rays.**  The equality problem with every cell
+    unknown, no bound and the anisotropic norm continues, when the first 100
+    iterations have not certified it, with two-block ADMM whose data step is
+    exact in the metric of D (``f = argmin ‖Df − g‖²`` over ``{Af = b}``,
+    through ``A L⁺ Aᵀ`` formed once; ``seethrough.solvers._tv_metric_split``),
+    up to ``nnz(A) · m ≤ 3e8`` (64² at 15 %: 3.4e7).  Measured at 64² with
+    random rays at 15 %, tol 1e-4: certified in 1,500-1,850 iterations
+    (1.3-1.5 s), where the first stage alone ended at max_iter = 5,000
+    (3.0-3.4 s, certified gaps 1.7e-4-3.5e-4).  ``info["stage"]`` is then
+    ``"metric split"``.
+
     **Support identification and polishing.**  Every 10 iterations (backing
     off geometrically), the differences that ADMM's shrinkage sets to zero
     (for the isotropic norm: the cells whose whole gradient it sets to zero)
@@ -375,7 +390,7 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
         else:
             result = _nonneg_stages(solver, relaxed, max_iter=max_iter, callback=callback)
     if result is None:
-        result = solver.run(x0=x0, max_iter=max_iter, callback=callback)
+        result = _equality_stages(solver, x0=x0, max_iter=max_iter, callback=callback)
     broke = result["info"]["breakdown"]
     x_end = result["x"]
     if constraint != "penalty" and not (np.isfinite(x_end).all() and solver.feasible(x_end)):
@@ -525,6 +540,30 @@ def _merge(first: dict, second: dict) -> dict:
     second["history"] = pd.concat([first["history"], h2], ignore_index=True)
     second["n_iter"] += first["n_iter"]
     return second
+
+
+def _equality_stages(solver, *, x0, max_iter, callback) -> dict:
+    """The ADMM of :meth:`_ADMM.run`, then, if it has not certified after
+    ``_SPLIT_AFTER`` iterations, the two-block ADMM of ``_tv_metric_split``.
+
+    The first stage certifies coordinated rays within 10-20 iterations (its
+    setup is a sparse Gram matrix); the second, whose setup forms
+    ``A L⁺ Aᵀ``, is the faster one on random rays (see that module).
+    """
+    if not (metric_split.available(solver) and max_iter > _SPLIT_AFTER):
+        return solver.run(x0=x0, max_iter=max_iter, callback=callback)
+    first = solver.run(x0=x0, max_iter=_SPLIT_AFTER, callback=callback)
+    if first["converged"] or first["info"]["breakdown"] is not None:
+        return first
+    n1 = first["n_iter"]
+    shifted = None if callback is None else (lambda k, x: callback(k + n1, x))
+    try:
+        second = metric_split.run_metric_split(solver, first, max_iter=max_iter - n1,
+                                               callback=shifted)
+    except np.linalg.LinAlgError:
+        # A L⁺ Aᵀ singular (some Aᵀλ constant): the first stage goes on from its point.
+        second = solver.run(x0=first["x"], max_iter=max_iter - n1, callback=shifted)
+    return _merge(first, second)
 
 
 def _nonneg_stages(solver, relaxed, *, max_iter, callback) -> dict:

@@ -1,0 +1,221 @@
+"""Second stage of the fast TV solver: ADMM with the data step exact in the metric of D.
+
+Private helper of :mod:`seethrough.solvers.tv`.  For the equality problem
+(Eq. 17) with every cell unknown and no bound, ``min TV(w)`` subject to
+``w = D f`` and ``A f = b`` is split into two blocks only:
+
+* the f-step ``f = argmin ‖D f − g‖²`` over ``{A f = b}`` (``g = w − u``) is
+  solved exactly.  Its optimality conditions ``DᵀD f + Aᵀλ = Dᵀg``,
+  ``A f = b`` give, with ``L = DᵀD`` (diagonal in the FFT / DCT basis, null
+  space the constants), ``f = L⁺(Dᵀg − Aᵀλ) + c·1`` where ``ℓᵀλ = 0``
+  (``ℓ = A 1``, the row sums) and ``(A L⁺ Aᵀ) λ = A L⁺ Dᵀg − b + c ℓ``; the
+  m × m matrix ``M = A L⁺ Aᵀ`` is formed and factored once;
+* the w-step is the TV prox (soft thresholding), with over-relaxation.
+
+The first stage (:meth:`seethrough.solvers.tv._ADMM.run`) splits the data
+set off as well (``v = f``), which keeps its f-step an FFT solve and its
+setup a sparse Gram matrix, and identifies the LP vertex of coordinated rays
+within 10-20 iterations.  With random rays the optimum is a vertex with as
+many regions as A has independent rows (measured at 64² with 614 random rays:
+595 regions, rank 595, 3,173 non-zero differences of 8,192), which that
+splitting approaches slowly: 3,000 iterations left the objective 3.7e-4 above
+the optimum.  This stage reached 1e-4 in 600-700 iterations and certified the
+1e-4 gap at 1,450-1,600 on the same problems (the bound from the average of
+the multiplier over the latter half of the iterations, restarted at powers of
+two, certified where the last multiplier's lagged).  Forming M costs
+``nnz(A) · m`` multiply-adds, so the stage is used only up to ``_MAX_WORK``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import scipy.fft as sfft
+import scipy.linalg as sla
+import scipy.sparse as sp
+
+from seethrough.solvers._tv_data import GramSolver
+from seethrough.solvers._tv_kernels import (
+    LaplacianSolver,
+    adjoint_into,
+    grad,
+    grad_adjoint,
+    shrink_aniso,
+    shrink_iso,
+    tv_value,
+)
+
+_MAX_WORK = 3e8
+"""Largest ``nnz(A) · m`` for which M is formed (about 0.3 s; 64² at 15 %: 2.4e7-3.4e7)."""
+_PIVOT_RTOL = 1e-12  # smallest squared pivot of M's factor, relative to the largest
+_CHUNK = 256  # rays whose L⁺ aᵢ are held at once while M is formed
+_RELAX = 1.6
+_CHECK_EVERY = 10
+_AVERAGE_EVERY = 50  # iterations between bounds from the averaged multiplier
+_RHO = {"anisotropic": 10.0, "isotropic": 3.0}
+"""ρ times the map's amplitude (measured at 64² random: anisotropic 10-30 and isotropic
+3 reached a certified 1e-4 first; 1 and 100 took 2-3 times as many iterations)."""
+
+
+def work(A: sp.csr_array) -> float:
+    """Multiply-adds to form ``M = A L⁺ Aᵀ``."""
+    return float(A.nnz) * A.shape[0]
+
+
+class MetricProjector:
+    """``f = argmin ‖D f − g‖²`` over ``{A f = b}`` on the full grid (see the module).
+
+    Raises ``numpy.linalg.LinAlgError`` when ``M = A L⁺ Aᵀ`` is not positive
+    definite (some ``Aᵀλ`` constant, which ``L⁺`` does not see).
+    """
+
+    def __init__(self, A: sp.csr_array, b: np.ndarray, lap: LaplacianSolver) -> None:
+        self.A, self.b, self.lap = A, b, lap
+        self.AT = sp.csr_array(A.T)
+        self.shape = lap.shape
+        m = A.shape[0]
+        inv = np.where(lap.lam > 0, 1.0 / np.where(lap.lam > 0, lap.lam, 1.0), 0.0)
+        inv[0, 0] = 0.0  # the constant mode is L's null space
+        self._inv = inv
+        self._div = np.empty(self.shape)
+        M = np.empty((m, m), order="F")
+        ATd = self.AT.tocsc()
+        for start in range(0, m, _CHUNK):
+            stop = min(start + _CHUNK, m)
+            cols = ATd[:, start:stop].toarray().T.reshape(stop - start, *self.shape)
+            Y = self._lplus(cols).reshape(stop - start, -1)
+            M[:, start:stop] = A @ Y.T
+        M = 0.5 * (M + M.T)
+        U, info = sla.lapack.dpotrf(M, lower=0, overwrite_a=1, clean=1)
+        if info != 0:
+            msg = f"A L⁺ Aᵀ is not positive definite (dpotrf {info})"
+            raise np.linalg.LinAlgError(msg)
+        d = np.abs(np.diag(U))
+        if d.size and not d.min() ** 2 > _PIVOT_RTOL * d.max() ** 2:
+            # Positive only by rounding: some Aᵀλ is (nearly) constant.
+            msg = "A L⁺ Aᵀ is singular to working precision"
+            raise np.linalg.LinAlgError(msg)
+        U = np.asfortranarray(U)
+        self.gram = GramSolver(U, self._matvec)
+        self.ell = A @ np.ones(A.shape[1])
+        self.m_ell = sla.cho_solve((U, False), self.ell)
+        self.ell_m_ell = float(self.ell @ self.m_ell)
+        if not self.ell_m_ell > 0:
+            msg = "ℓᵀ M⁻¹ ℓ is not positive"
+            raise np.linalg.LinAlgError(msg)
+
+    def _lplus(self, R: np.ndarray) -> np.ndarray:
+        """``L⁺`` applied to each image of ``R`` (..., ny, nx)."""
+        if self.lap.periodic:
+            return sfft.irfft2(sfft.rfft2(R, axes=(-2, -1)) * self._inv, s=self.shape,
+                               axes=(-2, -1))
+        rh = sfft.dctn(R, type=2, norm="ortho", axes=(-2, -1))
+        return sfft.idctn(rh * self._inv, type=2, norm="ortho", axes=(-2, -1))
+
+    def _matvec(self, h: np.ndarray) -> np.ndarray:
+        return self.A @ self._lplus((self.AT @ h).reshape(self.shape)).ravel()
+
+    def project(self, g: np.ndarray, periodic: bool) -> np.ndarray:
+        """The f-step for the difference field ``g`` (2, ny, nx)."""
+        adjoint_into(g, periodic, self._div)
+        vq = self._lplus(self._div)
+        h = self.gram.solve(self.A @ vq.ravel() - self.b)
+        c = -float(self.ell @ h) / self.ell_m_ell
+        lam = h + c * self.m_ell
+        return vq - self._lplus((self.AT @ lam).reshape(self.shape)) + c
+
+
+def available(s: Any) -> bool:
+    """Whether the solver state ``s`` (``tv._ADMM``) admits this stage."""
+    return (s.constraint == "equality" and not s.nonneg and s.keep.size == s.n
+            and not s.isotropic
+            and getattr(s.proj, "gram", None) is not None and s.A_eff.shape[0] > 0
+            and work(s.A_eff) <= _MAX_WORK)
+
+
+def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
+    """ADMM of this module from the result ``first`` of the first stage.
+
+    Returns a result dict like ``tv._ADMM.run`` (iterations counted from 1);
+    the best point and bound of ``first`` are kept.  Raises
+    ``numpy.linalg.LinAlgError`` when the stage cannot be set up.
+    """
+    proj = MetricProjector(s.A_eff, s.b_eff, s.lap)
+    periodic, iso = s.periodic, s.isotropic
+    shrink = shrink_iso if iso else shrink_aniso
+    x = first["x"]
+    feasible = bool(np.isfinite(x).all() and s.feasible(x))
+    best = {"x": x, "obj": s.objective(x) if feasible else math.inf,
+            "lb": first["lower_bound"] if math.isfinite(first["lower_bound"]) else -math.inf,
+            "gap": first["gap"], "polished": first["info"]["polished"],
+            "y": first["y_scaled"], "z": first["z"]}
+    if math.isfinite(best["obj"]):
+        best["gap"] = max(best["obj"] - best["lb"], 0.0) / s.gap_scale(best["obj"])
+    f = np.where(np.isfinite(x), x, 0.0)
+    rho = _RHO["isotropic" if iso else "anisotropic"] / max(float(np.abs(f).max(initial=0.0)),
+                                                               1e-12)
+    w = grad(f, periodic)
+    z0 = first["z"]
+    u = (np.clip(z0, -1.0, 1.0) / rho) if z0 is not None else np.zeros_like(w)
+    z_sum = np.zeros_like(w)
+    n_sum, avg_from = 0, 1
+    no_lam = np.zeros(s.shape)
+    hist = {k: [] for k in ("iteration", "objective", "primal_residual", "dual_residual",
+                            "rho", "gap")}
+    converged, breakdown, next_polish, it = best["gap"] <= s.tol, None, 0, 0
+    for it in range(1, (0 if converged else max_iter) + 1):
+        f = proj.project(w - u, periodic)
+        gf = grad(f, periodic)
+        h = _RELAX * gf + (1.0 - _RELAX) * w + u
+        w_old = w
+        w = shrink(h, 1.0 / rho)
+        u = h - w
+        r_pri = float(np.linalg.norm(gf - w))
+        r_dual = rho * float(np.linalg.norm(grad_adjoint(w - w_old, periodic)))
+        if not math.isfinite(r_pri + r_dual):
+            breakdown = it
+            it -= 1
+            break
+        z_sum += rho * u
+        n_sum += 1
+        if it == 2 * avg_from:
+            # The average over the latter half of the run: early multipliers are far off.
+            z_sum[:] = 0.0
+            n_sum, avg_from = 0, it
+        hist["iteration"].append(it)
+        hist["objective"].append(tv_value(gf, iso))
+        hist["primal_residual"].append(r_pri)
+        hist["dual_residual"].append(r_dual)
+        hist["rho"].append(rho)
+        gap_now = math.nan
+        if it % _CHECK_EVERY == 0 or it == max_iter:
+            do_polish = it >= next_polish
+            if do_polish:
+                # Faces of random rays rarely settle before the bound certifies: try
+                # one at doubling intervals only.
+                next_polish = it + max(_CHECK_EVERY, it)
+            s._check(best, v=f, z=rho * u, lam_v=no_lam, w=w, do_polish=do_polish)
+            if n_sum and it % _AVERAGE_EVERY == 0 and best["gap"] > s.tol:
+                s._check(best, v=f, z=z_sum / n_sum, lam_v=no_lam, w=w, do_polish=False)
+            gap_now = best["gap"]
+            converged = best["gap"] <= s.tol
+        hist["gap"].append(gap_now)
+        if callback is not None:
+            callback(it, f.copy())
+        if converged:
+            break
+    x = best["x"]
+    objective = s.objective(x) if math.isfinite(best["obj"]) else first["objective"]
+    info = dict(first["info"])
+    info.update(gap=best["gap"],
+                lower_bound=best["lb"] if math.isfinite(best["lb"]) else math.nan,
+                residual=s.data_residual(x.ravel()[s.keep]) * s.a_scale,
+                polished=best["polished"],
+                y=None if best["y"] is None else s._y_original(best["y"]),
+                rho=rho, breakdown=breakdown, stage="metric split")
+    return {"x": x, "objective": objective, "n_iter": it, "converged": converged,
+            "gap": best["gap"], "history": pd.DataFrame(hist), "info": info,
+            "z": best.get("z"), "y_scaled": best["y"], "lower_bound": best["lb"]}

@@ -1,0 +1,100 @@
+"""The second stage of the fast TV solver (two-block ADMM, exact data step in the D metric)."""
+
+from __future__ import annotations
+
+import importlib
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from seethrough import Grid
+from seethrough.maps import builtin_map
+from seethrough.rays import ray_matrix
+from seethrough.sampling import sample, square_route
+from seethrough.solution import OPTIMAL
+from seethrough.solvers import tv
+from seethrough.solvers._tv_kernels import LaplacianSolver, grad
+from seethrough.solvers._tv_metric_split import MetricProjector
+
+formulations = pytest.importorskip("formulations")
+tv_module = importlib.import_module("seethrough.solvers.tv")
+
+
+def _dense_difference(shape: tuple[int, int], periodic: bool) -> np.ndarray:
+    n = shape[0] * shape[1]
+    return np.stack([grad(e.reshape(shape), periodic).ravel() for e in np.eye(n)], axis=1)
+
+
+@pytest.mark.parametrize("boundary", ["periodic", "neumann"])
+def test_metric_projection_solves_the_kkt_system(boundary) -> None:
+    """f = argmin ‖Df − g‖² s.t. Af = b against a dense solve of its KKT system."""
+    rng = np.random.default_rng(3)
+    shape, m = (5, 6), 7
+    n = shape[0] * shape[1]
+    periodic = boundary == "periodic"
+    A = sp.csr_array(rng.random((m, n)) * (rng.random((m, n)) < 0.4))
+    b = rng.standard_normal(m)
+    g = rng.standard_normal((2, *shape))
+    D = _dense_difference(shape, periodic)
+    kkt = np.block([[D.T @ D, A.toarray().T], [A.toarray(), np.zeros((m, m))]])
+    want = np.linalg.solve(kkt, np.concatenate([D.T @ g.ravel(), b]))[:n]
+    proj = MetricProjector(A, b, LaplacianSolver(shape, periodic))
+    got = proj.project(g, periodic)
+    np.testing.assert_allclose(got.ravel(), want, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(A @ got.ravel(), b, atol=1e-10)
+
+
+def test_rays_whose_combination_is_constant_are_refused() -> None:
+    """Rays along every row of the grid sum to the constant map, which L⁺ does not see."""
+    shape = (6, 6)
+    rows = sp.csr_array(np.kron(np.eye(6), np.ones((1, 6))))
+    extra = sp.csr_array(np.random.default_rng(0).random((3, 36)))
+    A = sp.vstack([rows, extra]).tocsr()
+    with pytest.raises(np.linalg.LinAlgError):
+        MetricProjector(A, np.ones(9), LaplacianSolver(shape, True))
+
+
+def _random_instance(size: int, seed: int):
+    grid = Grid((size, size))
+    route = square_route(grid, n_positions=4 * size)
+    tx, rx = sample(grid, "random", rate=15.0, seed=seed, route=route)
+    A = ray_matrix(grid, tx, rx)
+    return grid, A, A @ builtin_map("fig13", (size, size)).astype(float).ravel()
+
+
+def test_random_rays_are_certified_by_the_second_stage_at_the_cvxpy_optimum() -> None:
+    # 32² at 15 % random rays, seed 1: the first stage alone ended at max_iter = 5,000
+    # (certified gap 1.1e-4); with the second stage it certifies (2,400 iterations).
+    grid, A, b = _random_instance(32, 1)
+    seen = []
+    out = tv(A, b, grid, tol=1e-4, max_iter=5000, callback=lambda k, x: seen.append(k))
+    assert seen == list(range(1, out.n_iter + 1))
+    assert out.status == OPTIMAL
+    assert out.info["stage"] == "metric split"
+    assert out.n_iter > tv_module._SPLIT_AFTER
+    assert list(out.history["iteration"]) == list(range(1, out.n_iter + 1))
+    ref = formulations.tv(A, b, grid)
+    assert abs(out.objective - ref.objective) <= 1e-4 * abs(ref.objective)
+    assert out.info["residual"] <= 1e-9 * np.linalg.norm(b)
+
+
+def test_a_second_stage_that_cannot_start_hands_back_to_the_first(monkeypatch) -> None:
+    calls = []
+
+    def refuse(*args, **kwargs):
+        calls.append(kwargs["max_iter"])
+        msg = "singular"
+        raise np.linalg.LinAlgError(msg)
+
+    monkeypatch.setattr(tv_module.metric_split, "run_metric_split", refuse)
+    monkeypatch.setattr(tv_module, "_SPLIT_AFTER", 10)
+    grid, A, b = _random_instance(16, 0)
+    seen = []
+    out = tv(A, b, grid, tol=1e-4, max_iter=5000, callback=lambda k, x: seen.append(k))
+    assert calls == [5000 - 10]
+    assert out.status == OPTIMAL
+    assert "stage" not in out.info
+    assert seen == list(range(1, out.n_iter + 1))
+    ref = formulations.tv(A, b, grid)
+    assert abs(out.objective - ref.objective) <= 1e-4 * abs(ref.objective)
