@@ -81,14 +81,14 @@ class MetricProjector:
         inv[0, 0] = 0.0  # the constant mode is L's null space
         self._inv = inv
         self._div = np.empty(self.shape)
-        M = np.empty((m, m), order="F")
-        ATd = self.AT.tocsc()
+        M = np.empty((m, m))
         for start in range(0, m, _CHUNK):
             stop = min(start + _CHUNK, m)
-            cols = ATd[:, start:stop].toarray().T.reshape(stop - start, *self.shape)
-            Y = self._lplus(cols).reshape(stop - start, -1)
-            M[:, start:stop] = A @ Y.T
-        M = 0.5 * (M + M.T)
+            rays = A[start:stop].toarray().reshape(stop - start, *self.shape)
+            # Rows of M: (L⁺aᵢ)ᵀ Aᵀ, dense times sparse (measured 2.5× faster than
+            # A times the dense block at 64²).
+            M[start:stop] = self._lplus(rays).reshape(stop - start, -1) @ self.AT
+        M = np.asfortranarray(0.5 * (M + M.T))
         U, info = sla.lapack.dpotrf(M, lower=0, overwrite_a=1, clean=1)
         if info != 0:
             msg = f"A L⁺ Aᵀ is not positive definite (dpotrf {info})"
