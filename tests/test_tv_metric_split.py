@@ -65,7 +65,7 @@ def _random_instance(size: int, seed: int):
 
 def test_random_rays_are_certified_by_the_second_stage_at_the_cvxpy_optimum() -> None:
     # 32² at 15 % random rays, seed 1: the first stage alone ended at max_iter = 5,000
-    # (certified gap 1.1e-4); with the second stage it certifies (2,400 iterations).
+    # (certified gap 1.1e-4); with the second stage it certifies (2,040 iterations).
     grid, A, b = _random_instance(32, 1)
     seen = []
     out = tv(A, b, grid, tol=1e-4, max_iter=5000, callback=lambda k, x: seen.append(k))

@@ -19,10 +19,10 @@ within 10-20 iterations.  With random rays the optimum is a vertex with as
 many regions as A has independent rows (measured at 64² with 614 random rays:
 595 regions, rank 595, 3,173 non-zero differences of 8,192), which that
 splitting approaches slowly: 3,000 iterations left the objective 3.7e-4 above
-the optimum.  This stage reached 1e-4 in 600-700 iterations and certified the
-1e-4 gap at 1,450-1,600 on the same problems (the bound from the average of
-the multiplier over the latter half of the iterations, restarted at powers of
-two, certified where the last multiplier's lagged).  Forming M costs
+the optimum.  This stage reached 1e-4 in 600-700 iterations, and certifies
+the 1e-4 gap in 1,100-1,320 on the same problems with the bound from a
+weighted average of its multiplier (the last multiplier's bound lags: 1.1e-4
+against 2.7e-5 after 3,000 iterations).  Forming M costs
 ``nnz(A) · m`` multiply-adds, so the stage is used only up to ``_MAX_WORK``.
 """
 
@@ -38,26 +38,24 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from seethrough.solvers._tv_data import GramSolver
-from seethrough.solvers._tv_kernels import (
-    LaplacianSolver,
-    adjoint_into,
-    grad,
-    grad_adjoint,
-    shrink_aniso,
-    shrink_iso,
-    tv_value,
-)
+from seethrough.solvers._tv_kernels import LaplacianSolver, adjoint_into, fused_w_step, grad
 
 _MAX_WORK = 3e8
 """Largest ``nnz(A) · m`` for which M is formed (about 0.3 s; 64² at 15 %: 2.4e7-3.4e7)."""
 _PIVOT_RTOL = 1e-12  # smallest squared pivot of M's factor, relative to the largest
 _CHUNK = 256  # rays whose L⁺ aᵢ are held at once while M is formed
-_RELAX = 1.6
+_RELAX = 1.9  # measured at 64² random: 1,100-1,320 iterations against 1,210-1,550 at 1.6
 _CHECK_EVERY = 10
-_AVERAGE_EVERY = 50  # iterations between bounds from the averaged multiplier
-_RHO = {"anisotropic": 10.0, "isotropic": 3.0}
-"""ρ times the map's amplitude (measured at 64² random: anisotropic 10-30 and isotropic
-3 reached a certified 1e-4 first; 1 and 100 took 2-3 times as many iterations)."""
+_AVERAGE_EVERY = 20  # iterations between bounds from the averaged multiplier
+_ETA = 2.0
+"""Averaging weight (η + 1)/(k + η) (measured at 64² random: η = 2 certified in 1,210-1,550
+iterations at relaxation 1.6, η = 1 and 4 in 1,250-1,700, the average restarted at powers of
+two in 1,500-1,850)."""
+_RHO = 10.0
+"""ρ times the map's amplitude (measured at 64² random: 10-20 certified first; 5 and 40 took
+up to 1.3-1.7 times as many iterations).  The isotropic norm is not given this stage: at
+64² random it took 260-480 iterations after the first stage's 100, against 390-740 for the
+first stage alone, but the solves took 0.33-0.53 s against 0.22-0.47 s."""
 
 
 def work(A: sp.csr_array) -> float:
@@ -145,7 +143,6 @@ def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
     """
     proj = MetricProjector(s.A_eff, s.b_eff, s.lap)
     periodic, iso = s.periodic, s.isotropic
-    shrink = shrink_iso if iso else shrink_aniso
     x = first["x"]
     feasible = bool(np.isfinite(x).all() and s.feasible(x))
     best = {"x": x, "obj": s.objective(x) if feasible else math.inf,
@@ -155,38 +152,35 @@ def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
     if math.isfinite(best["obj"]):
         best["gap"] = max(best["obj"] - best["lb"], 0.0) / s.gap_scale(best["obj"])
     f = np.where(np.isfinite(x), x, 0.0)
-    rho = _RHO["isotropic" if iso else "anisotropic"] / max(float(np.abs(f).max(initial=0.0)),
-                                                               1e-12)
+    rho = _RHO / max(float(np.abs(f).max(initial=0.0)), 1e-12)
     w = grad(f, periodic)
     z0 = first["z"]
     u = (np.clip(z0, -1.0, 1.0) / rho) if z0 is not None else np.zeros_like(w)
-    z_sum = np.zeros_like(w)
-    n_sum, avg_from = 0, 1
+    z_avg = np.zeros_like(w)
     no_lam = np.zeros(s.shape)
+    scratch, div, dw = np.empty(s.shape), np.empty(s.shape), np.empty_like(w)
     hist = {k: [] for k in ("iteration", "objective", "primal_residual", "dual_residual",
                             "rho", "gap")}
     converged, breakdown, next_polish, it = best["gap"] <= s.tol, None, 0, 0
     for it in range(1, (0 if converged else max_iter) + 1):
         f = proj.project(w - u, periodic)
-        gf = grad(f, periodic)
-        h = _RELAX * gf + (1.0 - _RELAX) * w + u
-        w_old = w
-        w = shrink(h, 1.0 / rho)
-        u = h - w
-        r_pri = float(np.linalg.norm(gf - w))
-        r_dual = rho * float(np.linalg.norm(grad_adjoint(w - w_old, periodic)))
+        # w ← shrink(relaxed D f + u), u ← its remainder, dw = the change of w: one sweep.
+        s_gw, tv_f, _ = fused_w_step(f, w, u, no_lam, no_lam, scratch, dw, 1.0 / rho,
+                                     _RELAX, periodic, iso)
+        adjoint_into(dw, periodic, div)
+        r_pri = math.sqrt(s_gw)
+        r_dual = rho * float(np.linalg.norm(div))
         if not math.isfinite(r_pri + r_dual):
             breakdown = it
             it -= 1
             break
-        z_sum += rho * u
-        n_sum += 1
-        if it == 2 * avg_from:
-            # The average over the latter half of the run: early multipliers are far off.
-            z_sum[:] = 0.0
-            n_sum, avg_from = 0, it
+        # Polynomial-decay average (weights growing like k², Shamir & Zhang 2013):
+        # early multipliers are far off and weigh little.
+        gamma = (_ETA + 1.0) / (it + _ETA)
+        z_avg *= 1.0 - gamma
+        z_avg += gamma * rho * u
         hist["iteration"].append(it)
-        hist["objective"].append(tv_value(gf, iso))
+        hist["objective"].append(tv_f)
         hist["primal_residual"].append(r_pri)
         hist["dual_residual"].append(r_dual)
         hist["rho"].append(rho)
@@ -198,8 +192,8 @@ def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
                 # one at doubling intervals only.
                 next_polish = it + max(_CHECK_EVERY, it)
             s._check(best, v=f, z=rho * u, lam_v=no_lam, w=w, do_polish=do_polish)
-            if n_sum and it % _AVERAGE_EVERY == 0 and best["gap"] > s.tol:
-                s._check(best, v=f, z=z_sum / n_sum, lam_v=no_lam, w=w, do_polish=False)
+            if it % _AVERAGE_EVERY == 0 and best["gap"] > s.tol:
+                s._check(best, v=f, z=z_avg, lam_v=no_lam, w=w, do_polish=False)
             gap_now = best["gap"]
             converged = best["gap"] <= s.tol
         hist["gap"].append(gap_now)
