@@ -98,3 +98,31 @@ def test_a_second_stage_that_cannot_start_hands_back_to_the_first(monkeypatch) -
     assert seen == list(range(1, out.n_iter + 1))
     ref = formulations.tv(A, b, grid)
     assert abs(out.objective - ref.objective) <= 1e-4 * abs(ref.objective)
+
+
+@pytest.mark.parametrize("boundary", ["periodic", "neumann"])
+def test_metric_projection_with_a_shift_solves_the_penalty_normal_equations(boundary) -> None:
+    """shift δ: f = argmin ½‖Df − g‖² + ‖Af − b‖²/(2δ), the penalty's f-step."""
+    rng = np.random.default_rng(4)
+    shape, m, shift = (6, 5), 9, 0.3
+    n = shape[0] * shape[1]
+    periodic = boundary == "periodic"
+    A = rng.random((m, n)) * (rng.random((m, n)) < 0.4)
+    b = rng.standard_normal(m)
+    g = rng.standard_normal((2, *shape))
+    D = _dense_difference(shape, periodic)
+    want = np.linalg.solve(D.T @ D + A.T @ A / shift, D.T @ g.ravel() + A.T @ b / shift)
+    proj = MetricProjector(sp.csr_array(A), b, LaplacianSolver(shape, periodic), shift=shift)
+    np.testing.assert_allclose(proj.project(g, periodic).ravel(), want, rtol=1e-9, atol=1e-9)
+
+
+def test_anisotropic_penalty_goes_on_in_the_second_stage_to_the_cvxpy_optimum() -> None:
+    # 32² random rays with noise σ₀ = 0.1, μ = 1/σ₀²: the first stage alone took 2,130
+    # iterations (median of 3), the second stage certifies in 650-1,080.
+    grid, A, b = _random_instance(32, 0)
+    noisy = b + 0.1 * np.random.default_rng(7).standard_normal(b.size)
+    out = tv(A, noisy, grid, constraint="penalty", mu=100.0, tol=1e-4, max_iter=5000)
+    assert out.status == OPTIMAL
+    assert out.info["stage"] == "metric split"
+    ref = formulations.tv(A, noisy, grid, constraint="penalty", mu=100.0)
+    assert abs(out.objective - ref.objective) <= 1e-4 * abs(ref.objective)

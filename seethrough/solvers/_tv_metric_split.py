@@ -1,15 +1,18 @@
 """Second stage of the fast TV solver: ADMM with the data step exact in the metric of D.
 
-Private helper of :mod:`seethrough.solvers.tv`.  For the equality problem
-(Eq. 17) with every cell unknown and no bound, ``min TV(w)`` subject to
-``w = D f`` and ``A f = b`` is split into two blocks only:
+Private helper of :mod:`seethrough.solvers.tv`.  For the anisotropic equality
+problem (Eq. 17) and the anisotropic penalty problem, with every cell unknown
+and no bound, ``min TV(w)`` (+ ``(μ/2)‖Af − b‖²``) subject to ``w = D f``
+(and ``A f = b``) is split into two blocks only:
 
 * the f-step ``f = argmin ‖D f − g‖²`` over ``{A f = b}`` (``g = w − u``) is
   solved exactly.  Its optimality conditions ``DᵀD f + Aᵀλ = Dᵀg``,
   ``A f = b`` give, with ``L = DᵀD`` (diagonal in the FFT / DCT basis, null
   space the constants), ``f = L⁺(Dᵀg − Aᵀλ) + c·1`` where ``ℓᵀλ = 0``
   (``ℓ = A 1``, the row sums) and ``(A L⁺ Aᵀ) λ = A L⁺ Dᵀg − b + c ℓ``; the
-  m × m matrix ``M = A L⁺ Aᵀ`` is formed and factored once;
+  m × m matrix ``M = A L⁺ Aᵀ`` is formed and factored once.  For the
+  penalty, ``A f − b = (ρ/μ) λ``: the same with ``M + (ρ/μ) I`` (ρ is held
+  fixed in this stage, so the factor is made once);
 * the w-step is the TV prox (soft thresholding), with over-relaxation.
 
 The first stage (:meth:`seethrough.solvers.tv._ADMM.run`) splits the data
@@ -22,8 +25,10 @@ splitting approaches slowly: 3,000 iterations left the objective 3.7e-4 above
 the optimum.  This stage reached 1e-4 in 600-700 iterations, and certifies
 the 1e-4 gap in 1,100-1,320 on the same problems with the bound from a
 weighted average of its multiplier (the last multiplier's bound lags: 1.1e-4
-against 2.7e-5 after 3,000 iterations).  Forming M costs
-``nnz(A) · m`` multiply-adds, so the stage is used only up to ``_MAX_WORK``.
+against 2.7e-5 after 3,000 iterations).  On noisy data (σ₀ = 0.1, μ = 1/σ₀²)
+the anisotropic penalty certified in 330-1,080 iterations at 32² and 64²,
+where the first stage took 2,100-3,000.  Forming M costs ``nnz(A) · m``
+multiply-adds, so the stage is used only up to ``_MAX_WORK``.
 """
 
 from __future__ import annotations
@@ -70,8 +75,9 @@ class MetricProjector:
     definite (some ``Aᵀλ`` constant, which ``L⁺`` does not see).
     """
 
-    def __init__(self, A: sp.csr_array, b: np.ndarray, lap: LaplacianSolver) -> None:
-        self.A, self.b, self.lap = A, b, lap
+    def __init__(self, A: sp.csr_array, b: np.ndarray, lap: LaplacianSolver, *,
+                 shift: float = 0.0) -> None:
+        self.A, self.b, self.lap, self.shift = A, b, lap, shift
         self.AT = sp.csr_array(A.T)
         self.shape = lap.shape
         m = A.shape[0]
@@ -87,6 +93,7 @@ class MetricProjector:
             # A times the dense block at 64²).
             M[start:stop] = self._lplus(rays).reshape(stop - start, -1) @ self.AT
         M = np.asfortranarray(0.5 * (M + M.T))
+        M[np.diag_indices(m)] += shift
         U, info = sla.lapack.dpotrf(M, lower=0, overwrite_a=1, clean=1)
         if info != 0:
             msg = f"A L⁺ Aᵀ is not positive definite (dpotrf {info})"
@@ -114,7 +121,7 @@ class MetricProjector:
         return sfft.idctn(rh * self._inv, type=2, norm="ortho", axes=(-2, -1))
 
     def _matvec(self, h: np.ndarray) -> np.ndarray:
-        return self.A @ self._lplus((self.AT @ h).reshape(self.shape)).ravel()
+        return self.A @ self._lplus((self.AT @ h).reshape(self.shape)).ravel() + self.shift * h
 
     def project(self, g: np.ndarray, periodic: bool) -> np.ndarray:
         """The f-step for the difference field ``g`` (2, ny, nx)."""
@@ -128,10 +135,12 @@ class MetricProjector:
 
 def available(s: Any) -> bool:
     """Whether the solver state ``s`` (``tv._ADMM``) admits this stage."""
-    return (s.constraint == "equality" and not s.nonneg and s.keep.size == s.n
-            and not s.isotropic
-            and getattr(s.proj, "gram", None) is not None and s.A_eff.shape[0] > 0
-            and work(s.A_eff) <= _MAX_WORK)
+    if (s.nonneg or s.isotropic or s.keep.size != s.n or s.A_eff.shape[0] == 0
+            or work(s.A_eff) > _MAX_WORK):
+        return False
+    if s.constraint == "equality":
+        return getattr(s.proj, "gram", None) is not None
+    return s.constraint == "penalty" and bool(getattr(s.fit, "direct", False))
 
 
 def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
@@ -141,7 +150,6 @@ def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
     the best point and bound of ``first`` are kept.  Raises
     ``numpy.linalg.LinAlgError`` when the stage cannot be set up.
     """
-    proj = MetricProjector(s.A_eff, s.b_eff, s.lap)
     periodic, iso = s.periodic, s.isotropic
     x = first["x"]
     feasible = bool(np.isfinite(x).all() and s.feasible(x))
@@ -153,6 +161,9 @@ def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
         best["gap"] = max(best["obj"] - best["lb"], 0.0) / s.gap_scale(best["obj"])
     f = np.where(np.isfinite(x), x, 0.0)
     rho = _RHO / max(float(np.abs(f).max(initial=0.0)), 1e-12)
+    # Penalty: the data term (μ/2)‖Af − b‖² enters the f-step as the shift ρ/μ of M.
+    shift = rho / s.mu if s.constraint == "penalty" else 0.0
+    proj = MetricProjector(s.A_eff, s.b_eff, s.lap, shift=shift)
     w = grad(f, periodic)
     z0 = first["z"]
     u = (np.clip(z0, -1.0, 1.0) / rho) if z0 is not None else np.zeros_like(w)
@@ -180,7 +191,7 @@ def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
         z_avg *= 1.0 - gamma
         z_avg += gamma * rho * u
         hist["iteration"].append(it)
-        hist["objective"].append(tv_f)
+        hist["objective"].append(tv_f + s.data_term(f.ravel()))
         hist["primal_residual"].append(r_pri)
         hist["dual_residual"].append(r_dual)
         hist["rho"].append(rho)

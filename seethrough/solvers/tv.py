@@ -75,12 +75,13 @@ _CHECK_EVERY = 10  # iterations between certificate / polish attempts
 _BALANCE_EVERY = 10  # iterations between penalty adaptations (residual balancing)
 _SIGMA_RATIO = 1.0  # sigma / rho of the data split (measured: 0.3-10 change little)
 _FEASIBILITY_AT = 300
-_SPLIT_AFTER = 100
-"""Iterations of the first stage before the second (equality, every cell unknown, no bound;
-see :func:`_equality_stages`).  Coordinated rays certify within 10-20."""
 """A run with no feasible point after this many iterations asks once whether one exists
 (:func:`_no_feasible_point`): infeasible data used to run all ``max_iter`` iterations first
 (5,000 iterations, 0.4-4 s on 8 × 8 and 32 × 32 problems)."""
+_SPLIT_AFTER = 100
+"""Iterations of the first stage before the second (anisotropic equality or penalty, every
+cell unknown, no bound; see :func:`_two_stages`).  Coordinated equality data certify within
+10-20."""
 _SETTLED_GAP = 0.05  # nonneg: the relaxation is near its optimum ...
 _BINDING = 1e-2  # ... and f >= 0 binds: stop it and go on with the bound
 _SUPPORT_MAX_ENTRIES = 5e7  # dense A_F of the support point: at most 400 MB
@@ -253,15 +254,17 @@ def tv(
     continues from it with the split ``p = f ≥ 0``.  Dense linear algebra
     runs on one BLAS thread (see ``_blas``).
 
-    **Second stage for random rays.**  The equality problem with every cell
-    unknown, no bound and the anisotropic norm continues, when the first 100
-    iterations have not certified it, with two-block ADMM whose data step is
-    exact in the metric of D (``f = argmin ‖Df − g‖²`` over ``{Af = b}``,
-    through ``A L⁺ Aᵀ`` formed once; ``seethrough.solvers._tv_metric_split``),
-    up to ``nnz(A) · m ≤ 3e8`` (64² at 15 %: 3.4e7).  Measured at 64² with
-    random rays at 15 %, tol 1e-4: certified in 1,500-1,850 iterations
-    (1.3-1.5 s), where the first stage alone ended at max_iter = 5,000
-    (3.0-3.4 s, certified gaps 1.7e-4-3.5e-4).  ``info["stage"]`` is then
+    **Second stage.**  The anisotropic equality and penalty problems with
+    every cell unknown and no bound continue, when the first 100 iterations
+    have not certified them, with two-block ADMM whose data step is exact in
+    the metric of D (``f = argmin ‖Df − g‖²`` over ``{Af = b}``, or with the
+    penalty added, through ``A L⁺ Aᵀ`` formed once;
+    ``seethrough.solvers._tv_metric_split``), up to ``nnz(A) · m ≤ 3e8``
+    (64² at 15 %: 3.4e7).  Measured at 64², 15 %, tol 1e-4: random rays,
+    equality, certified in 1,100-1,320 iterations (0.8-1.2 s) where the first
+    stage alone ended at max_iter = 5,000 (3.0-3.4 s, certified gaps
+    1.7e-4-3.5e-4); the penalty on noisy data in 380-530 iterations
+    (0.4-0.7 s) against 2,730-3,000 (2.0-2.1 s).  ``info["stage"]`` is then
     ``"metric split"``.
 
     **Support identification and polishing.**  Every 10 iterations (backing
@@ -390,7 +393,7 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
         else:
             result = _nonneg_stages(solver, relaxed, max_iter=max_iter, callback=callback)
     if result is None:
-        result = _equality_stages(solver, x0=x0, max_iter=max_iter, callback=callback)
+        result = _two_stages(solver, x0=x0, max_iter=max_iter, callback=callback)
     broke = result["info"]["breakdown"]
     x_end = result["x"]
     if constraint != "penalty" and not (np.isfinite(x_end).all() and solver.feasible(x_end)):
@@ -542,9 +545,10 @@ def _merge(first: dict, second: dict) -> dict:
     return second
 
 
-def _equality_stages(solver, *, x0, max_iter, callback) -> dict:
+def _two_stages(solver, *, x0, max_iter, callback) -> dict:
     """The ADMM of :meth:`_ADMM.run`, then, if it has not certified after
-    ``_SPLIT_AFTER`` iterations, the two-block ADMM of ``_tv_metric_split``.
+    ``_SPLIT_AFTER`` iterations, the two-block ADMM of ``_tv_metric_split``
+    (anisotropic equality or penalty, every cell unknown, no bound).
 
     The first stage certifies coordinated rays within 10-20 iterations (its
     setup is a sparse Gram matrix); the second, whose setup forms
