@@ -141,6 +141,11 @@ def test_tv_gives_the_same_bits_on_one_thread_and_on_all(monkeypatch, constraint
     # kernel whose threads are chosen: a tolerance the run cannot reach keeps it solving.
     grid, A, b = _box_rays((40, 40), 384, 3, slice(10, 25), slice(8, 30))
     kwargs = {"eps": 0.05 * float(np.linalg.norm(b))} if constraint == "ball" else {}
+    if constraint == "ball":
+        # The ball's second stage (after 100 iterations) works with an eigendecomposition,
+        # not the Gram solver: the first stage runs all 150 here.
+        monkeypatch.setattr(importlib.import_module("seethrough.solvers.tv"), "_SPLIT_AFTER",
+                            10**9)
     out, calls = {}, {}
     for force in ("one", "all"):
         calls[force] = _forced(monkeypatch, tv_data, force)

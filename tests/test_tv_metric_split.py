@@ -15,7 +15,7 @@ from seethrough.sampling import sample, square_route
 from seethrough.solution import OPTIMAL
 from seethrough.solvers import tv
 from seethrough.solvers._tv_kernels import LaplacianSolver, grad
-from seethrough.solvers._tv_metric_split import MetricProjector
+from seethrough.solvers._tv_metric_split import BallMetricProjector, MetricProjector
 
 formulations = pytest.importorskip("formulations")
 tv_module = importlib.import_module("seethrough.solvers.tv")
@@ -125,4 +125,46 @@ def test_anisotropic_penalty_goes_on_in_the_second_stage_to_the_cvxpy_optimum() 
     assert out.status == OPTIMAL
     assert out.info["stage"] == "metric split"
     ref = formulations.tv(A, noisy, grid, constraint="penalty", mu=100.0)
+    assert abs(out.objective - ref.objective) <= 1e-4 * abs(ref.objective)
+
+
+@pytest.mark.parametrize("boundary", ["periodic", "neumann"])
+@pytest.mark.parametrize("eps", [0.05, 0.5, 50.0])
+def test_ball_metric_projection_matches_cvxpy(boundary, eps) -> None:
+    """f = argmin ½‖Df − g‖² s.t. ‖Af − b‖ ≤ eps against Clarabel: active and inactive balls."""
+    cp = pytest.importorskip("cvxpy")
+    rng = np.random.default_rng(5)
+    shape, m = (5, 6), 8
+    n = shape[0] * shape[1]
+    periodic = boundary == "periodic"
+    A = rng.random((m, n)) * (rng.random((m, n)) < 0.4)
+    b = 3.0 * rng.standard_normal(m)
+    g = rng.standard_normal((2, *shape))
+    D = _dense_difference(shape, periodic)
+    f = cp.Variable(n)
+    prob = cp.Problem(cp.Minimize(0.5 * cp.sum_squares(D @ f - g.ravel())),
+                      [cp.norm(A @ f - b, 2) <= eps])
+    prob.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    proj = BallMetricProjector(sp.csr_array(A), b, LaplacianSolver(shape, periodic), eps=eps)
+    got = proj.project(g, periodic).ravel()
+    assert np.linalg.norm(A @ got - b) <= eps * (1 + 1e-9)
+    value = 0.5 * float(np.sum((D @ got - g.ravel()) ** 2))
+    assert value == pytest.approx(prob.value, rel=1e-7, abs=1e-9)
+    active = np.linalg.norm(A @ f.value - b) > 0.999 * eps
+    assert active == (eps < 1.0)  # the two small balls bind, the large one does not
+    if active:  # the minimiser is unique
+        np.testing.assert_allclose(got, f.value, atol=1e-5)
+
+
+def test_anisotropic_ball_goes_on_in_the_second_stage_to_the_cvxpy_optimum() -> None:
+    from seethrough.channel import ball_radius
+
+    grid, A, b = _random_instance(32, 1)
+    noisy = b + 0.1 * np.random.default_rng(8).standard_normal(b.size)
+    eps = ball_radius(0.1, A.shape[0])
+    out = tv(A, noisy, grid, constraint="ball", eps=eps, tol=1e-4, max_iter=5000)
+    assert out.status == OPTIMAL
+    assert out.info["stage"] == "metric split"
+    assert np.linalg.norm(A @ out.x.ravel() - noisy) <= eps * (1 + 1e-4)
+    ref = formulations.tv(A, noisy, grid, constraint="ball", eps=eps)
     assert abs(out.objective - ref.objective) <= 1e-4 * abs(ref.objective)

@@ -1,9 +1,9 @@
 """Second stage of the fast TV solver: ADMM with the data step exact in the metric of D.
 
-Private helper of :mod:`seethrough.solvers.tv`.  For the anisotropic equality
-problem (Eq. 17) and the anisotropic penalty problem, with every cell unknown
-and no bound, ``min TV(w)`` (+ ``(μ/2)‖Af − b‖²``) subject to ``w = D f``
-(and ``A f = b``) is split into two blocks only:
+Private helper of :mod:`seethrough.solvers.tv`.  For the anisotropic
+equality (Eq. 17), ball and penalty problems, with every cell unknown and no
+bound, ``min TV(w)`` (+ ``(μ/2)‖Af − b‖²``) subject to ``w = D f`` (and
+``A f = b`` or ``‖A f − b‖ ≤ eps``) is split into two blocks only:
 
 * the f-step ``f = argmin ‖D f − g‖²`` over ``{A f = b}`` (``g = w − u``) is
   solved exactly.  Its optimality conditions ``DᵀD f + Aᵀλ = Dᵀg``,
@@ -12,7 +12,9 @@ and no bound, ``min TV(w)`` (+ ``(μ/2)‖Af − b‖²``) subject to ``w = D f`
   (``ℓ = A 1``, the row sums) and ``(A L⁺ Aᵀ) λ = A L⁺ Dᵀg − b + c ℓ``; the
   m × m matrix ``M = A L⁺ Aᵀ`` is formed and factored once.  For the
   penalty, ``A f − b = (ρ/μ) λ``: the same with ``M + (ρ/μ) I`` (ρ is held
-  fixed in this stage, so the factor is made once);
+  fixed in this stage, so the factor is made once); for the ball, the same
+  with the shift δ at which ‖A f − b‖ = eps (a scalar search on M's
+  eigendecomposition, :class:`BallMetricProjector`);
 * the w-step is the TV prox (soft thresholding), with over-relaxation.
 
 The first stage (:meth:`seethrough.solvers.tv._ADMM.run`) splits the data
@@ -27,7 +29,8 @@ the 1e-4 gap in 1,100-1,320 on the same problems with the bound from a
 weighted average of its multiplier (the last multiplier's bound lags: 1.1e-4
 against 2.7e-5 after 3,000 iterations).  On noisy data (σ₀ = 0.1, μ = 1/σ₀²)
 the anisotropic penalty certified in 330-1,080 iterations at 32² and 64²,
-where the first stage took 2,100-3,000.  Forming M costs ``nnz(A) · m``
+where the first stage took 2,100-3,000, and the ball in 230-740 against
+710-1,320.  Forming M costs ``nnz(A) · m``
 multiply-adds, so the stage is used only up to ``_MAX_WORK``.
 """
 
@@ -36,6 +39,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numba
 import numpy as np
 import pandas as pd
 import scipy.fft as sfft
@@ -77,23 +81,10 @@ class MetricProjector:
 
     def __init__(self, A: sp.csr_array, b: np.ndarray, lap: LaplacianSolver, *,
                  shift: float = 0.0) -> None:
-        self.A, self.b, self.lap, self.shift = A, b, lap, shift
-        self.AT = sp.csr_array(A.T)
-        self.shape = lap.shape
-        m = A.shape[0]
-        inv = np.where(lap.lam > 0, 1.0 / np.where(lap.lam > 0, lap.lam, 1.0), 0.0)
-        inv[0, 0] = 0.0  # the constant mode is L's null space
-        self._inv = inv
-        self._div = np.empty(self.shape)
-        M = np.empty((m, m))
-        for start in range(0, m, _CHUNK):
-            stop = min(start + _CHUNK, m)
-            rays = A[start:stop].toarray().reshape(stop - start, *self.shape)
-            # Rows of M: (L⁺aᵢ)ᵀ Aᵀ, dense times sparse (measured 2.5× faster than
-            # A times the dense block at 64²).
-            M[start:stop] = self._lplus(rays).reshape(stop - start, -1) @ self.AT
-        M = np.asfortranarray(0.5 * (M + M.T))
-        M[np.diag_indices(m)] += shift
+        self._common(A, b, lap)
+        self.shift = shift
+        M = self._metric_matrix()
+        M[np.diag_indices(M.shape[0])] += shift
         U, info = sla.lapack.dpotrf(M, lower=0, overwrite_a=1, clean=1)
         if info != 0:
             msg = f"A L⁺ Aᵀ is not positive definite (dpotrf {info})"
@@ -105,12 +96,33 @@ class MetricProjector:
             raise np.linalg.LinAlgError(msg)
         U = np.asfortranarray(U)
         self.gram = GramSolver(U, self._matvec)
-        self.ell = A @ np.ones(A.shape[1])
         self.m_ell = sla.cho_solve((U, False), self.ell)
         self.ell_m_ell = float(self.ell @ self.m_ell)
         if not self.ell_m_ell > 0:
             msg = "ℓᵀ M⁻¹ ℓ is not positive"
             raise np.linalg.LinAlgError(msg)
+
+    def _common(self, A: sp.csr_array, b: np.ndarray, lap: LaplacianSolver) -> None:
+        self.A, self.b, self.lap = A, b, lap
+        self.AT = sp.csr_array(A.T)
+        self.shape = lap.shape
+        inv = np.where(lap.lam > 0, 1.0 / np.where(lap.lam > 0, lap.lam, 1.0), 0.0)
+        inv[0, 0] = 0.0  # the constant mode is L's null space
+        self._inv = inv
+        self._div = np.empty(self.shape)
+        self.ell = A @ np.ones(A.shape[1])
+
+    def _metric_matrix(self) -> np.ndarray:
+        """``M = A L⁺ Aᵀ`` (Fortran order)."""
+        A, m = self.A, self.A.shape[0]
+        M = np.empty((m, m))
+        for start in range(0, m, _CHUNK):
+            stop = min(start + _CHUNK, m)
+            rays = A[start:stop].toarray().reshape(stop - start, *self.shape)
+            # Rows of M: (L⁺aᵢ)ᵀ Aᵀ, dense times sparse (measured 2.5× faster than
+            # A times the dense block at 64²).
+            M[start:stop] = self._lplus(rays).reshape(stop - start, -1) @ self.AT
+        return np.asfortranarray(0.5 * (M + M.T))
 
     def _lplus(self, R: np.ndarray) -> np.ndarray:
         """``L⁺`` applied to each image of ``R`` (..., ny, nx)."""
@@ -133,6 +145,109 @@ class MetricProjector:
         return vq - self._lplus((self.AT @ lam).reshape(self.shape)) + c
 
 
+class BallMetricProjector(MetricProjector):
+    """``f = argmin ‖D f − g‖²`` over ``{‖A f − b‖ ≤ eps}`` on the full grid.
+
+    When the nearest unconstrained minimiser ``L⁺Dᵀg + c·1`` (c the best
+    constant) is outside the ball, the minimiser has ``A f − b = δ λ`` for the
+    δ > 0 at which that residual has norm eps: the penalty step with shift δ.
+    M's eigendecomposition ``Q Λ Qᵀ`` (made once) turns the residual into a
+    function of δ on m numbers (:func:`ball_shift`), so each step costs two
+    products with Q.
+    """
+
+    def __init__(self, A: sp.csr_array, b: np.ndarray, lap: LaplacianSolver, *,
+                 eps: float) -> None:
+        self._common(A, b, lap)
+        lam, Q = sla.eigh(self._metric_matrix(), overwrite_a=True, check_finite=False)
+        self.eig = np.maximum(lam, 0.0)  # M is positive semi-definite: rounding below 0
+        self.Q = Q
+        self.QT = np.ascontiguousarray(Q.T)
+        self.ell_hat = self.QT @ self.ell
+        self.ell2 = float(self.ell @ self.ell)
+        self.eps = eps
+        self.delta = 1.0  # the last step's shift: the next search starts there
+        if not self.ell2 > 0:
+            msg = "no ray meets the grid"
+            raise np.linalg.LinAlgError(msg)
+
+    def project(self, g: np.ndarray, periodic: bool) -> np.ndarray:
+        adjoint_into(g, periodic, self._div)
+        vq = self._lplus(self._div)
+        r = self.A @ vq.ravel() - self.b
+        c0 = -float(self.ell @ r) / self.ell2
+        if float(np.linalg.norm(r + c0 * self.ell)) <= self.eps:
+            return vq + c0
+        rh = self.QT @ r
+        self.delta, c = ball_shift(self.eig, rh, self.ell_hat, self.eps, self.delta)
+        lam = self.Q @ ((rh + c * self.ell_hat) / (self.eig + self.delta))
+        return vq - self._lplus((self.AT @ lam).reshape(self.shape)) + c
+
+
+@numba.njit(cache=True, nogil=True)
+def _ball_residual(eig, rh, lh, delta):  # pragma: no cover - compiled
+    """``(‖A f − b‖, c)`` of the shifted step in M's eigenbasis (see BallMetricProjector)."""
+    s1 = 0.0
+    s2 = 0.0
+    for i in range(eig.size):
+        d = 1.0 / (eig[i] + delta)
+        s1 += d * lh[i] * rh[i]
+        s2 += d * lh[i] * lh[i]
+    c = -s1 / s2
+    acc = 0.0
+    for i in range(eig.size):
+        t = delta / (eig[i] + delta) * (rh[i] + c * lh[i])
+        acc += t * t
+    return math.sqrt(acc), c
+
+
+@numba.njit(cache=True, nogil=True)
+def ball_shift(eig, rh, lh, eps, delta0):  # pragma: no cover - compiled
+    """The shift δ > 0 with residual norm eps, and its constant c.
+
+    The residual grows with δ (from the least residual at δ → 0 to that of the
+    unconstrained step at δ → ∞): bracketed from ``delta0`` by factors of 4,
+    then regula falsi (Illinois) on log δ to 1e-13 relative.
+    """
+    lo = delta0
+    r_lo, c = _ball_residual(eig, rh, lh, lo)
+    hi, r_hi = lo, r_lo
+    if r_lo < eps:
+        for _ in range(400):
+            hi *= 4.0
+            r_hi, c = _ball_residual(eig, rh, lh, hi)
+            if r_hi >= eps:
+                break
+    else:
+        for _ in range(400):
+            lo /= 4.0
+            r_lo, c = _ball_residual(eig, rh, lh, lo)
+            if r_lo < eps:
+                break
+        if r_lo >= eps:
+            return lo, c  # no δ reaches eps: the ball is below the least residual
+    a, b = math.log(lo), math.log(hi)
+    fa, fb = r_lo - eps, r_hi - eps
+    t, side = b, 0
+    for _ in range(200):
+        t = (a * fb - b * fa) / (fb - fa) if fb != fa else 0.5 * (a + b)
+        r_t, c = _ball_residual(eig, rh, lh, math.exp(t))
+        ft = r_t - eps
+        if abs(ft) <= 1e-13 * eps or b - a <= 1e-15 * max(abs(b), 1.0):
+            break
+        if ft * fb > 0:
+            b, fb = t, ft
+            if side == -1:
+                fa *= 0.5
+            side = -1
+        else:
+            a, fa = t, ft
+            if side == 1:
+                fb *= 0.5
+            side = 1
+    return math.exp(t), c
+
+
 def available(s: Any) -> bool:
     """Whether the solver state ``s`` (``tv._ADMM``) admits this stage."""
     if (s.nonneg or s.isotropic or s.keep.size != s.n or s.A_eff.shape[0] == 0
@@ -140,7 +255,7 @@ def available(s: Any) -> bool:
         return False
     if s.constraint == "equality":
         return getattr(s.proj, "gram", None) is not None
-    return s.constraint == "penalty" and bool(getattr(s.fit, "direct", False))
+    return bool(getattr(s.fit, "direct", False))  # ball, penalty
 
 
 def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
@@ -162,8 +277,11 @@ def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
     f = np.where(np.isfinite(x), x, 0.0)
     rho = _RHO / max(float(np.abs(f).max(initial=0.0)), 1e-12)
     # Penalty: the data term (μ/2)‖Af − b‖² enters the f-step as the shift ρ/μ of M.
-    shift = rho / s.mu if s.constraint == "penalty" else 0.0
-    proj = MetricProjector(s.A_eff, s.b_eff, s.lap, shift=shift)
+    if s.constraint == "ball":
+        proj = BallMetricProjector(s.A_eff, s.b_eff, s.lap, eps=s.eps)
+    else:
+        shift = rho / s.mu if s.constraint == "penalty" else 0.0
+        proj = MetricProjector(s.A_eff, s.b_eff, s.lap, shift=shift)
     w = grad(f, periodic)
     z0 = first["z"]
     u = (np.clip(z0, -1.0, 1.0) / rho) if z0 is not None else np.zeros_like(w)

@@ -79,9 +79,8 @@ _FEASIBILITY_AT = 300
 (:func:`_no_feasible_point`): infeasible data used to run all ``max_iter`` iterations first
 (5,000 iterations, 0.4-4 s on 8 × 8 and 32 × 32 problems)."""
 _SPLIT_AFTER = 100
-"""Iterations of the first stage before the second (anisotropic equality or penalty, every
-cell unknown, no bound; see :func:`_two_stages`).  Coordinated equality data certify within
-10-20."""
+"""Iterations of the first stage before the second (anisotropic, every cell unknown, no
+bound; see :func:`_two_stages`).  Coordinated equality data certify within 10-20."""
 _SETTLED_GAP = 0.05  # nonneg: the relaxation is near its optimum ...
 _BINDING = 1e-2  # ... and f >= 0 binds: stop it and go on with the bound
 _SUPPORT_MAX_ENTRIES = 5e7  # dense A_F of the support point: at most 400 MB
@@ -254,17 +253,18 @@ def tv(
     continues from it with the split ``p = f ≥ 0``.  Dense linear algebra
     runs on one BLAS thread (see ``_blas``).
 
-    **Second stage.**  The anisotropic equality and penalty problems with
-    every cell unknown and no bound continue, when the first 100 iterations
-    have not certified them, with two-block ADMM whose data step is exact in
-    the metric of D (``f = argmin ‖Df − g‖²`` over ``{Af = b}``, or with the
-    penalty added, through ``A L⁺ Aᵀ`` formed once;
+    **Second stage.**  The anisotropic problems with every cell unknown and
+    no bound continue, when the first 100 iterations have not certified them
+    and a feasible point is held, with two-block ADMM whose data step is exact
+    in the metric of D (``f = argmin ‖Df − g‖²`` over ``{Af = b}``, the ball,
+    or with the penalty added, through ``A L⁺ Aᵀ`` formed once;
     ``seethrough.solvers._tv_metric_split``), up to ``nnz(A) · m ≤ 3e8``
     (64² at 15 %: 3.4e7).  Measured at 64², 15 %, tol 1e-4: random rays,
     equality, certified in 1,100-1,320 iterations (0.8-1.2 s) where the first
     stage alone ended at max_iter = 5,000 (3.0-3.4 s, certified gaps
-    1.7e-4-3.5e-4); the penalty on noisy data in 380-530 iterations
-    (0.4-0.7 s) against 2,730-3,000 (2.0-2.1 s).  ``info["stage"]`` is then
+    1.7e-4-3.5e-4); on noisy data the penalty in 380-530 iterations
+    (0.4-0.7 s) against 2,730-3,000 (2.0-2.1 s), the ball in 380-540
+    (0.5-0.9 s) against 1,110-1,320 (0.8-1.0 s).  ``info["stage"]`` is then
     ``"metric split"``.
 
     **Support identification and polishing.**  Every 10 iterations (backing
@@ -548,7 +548,7 @@ def _merge(first: dict, second: dict) -> dict:
 def _two_stages(solver, *, x0, max_iter, callback) -> dict:
     """The ADMM of :meth:`_ADMM.run`, then, if it has not certified after
     ``_SPLIT_AFTER`` iterations, the two-block ADMM of ``_tv_metric_split``
-    (anisotropic equality or penalty, every cell unknown, no bound).
+    (anisotropic, every cell unknown, no bound).
 
     The first stage certifies coordinated rays within 10-20 iterations (its
     setup is a sparse Gram matrix); the second, whose setup forms
@@ -561,11 +561,17 @@ def _two_stages(solver, *, x0, max_iter, callback) -> dict:
         return first
     n1 = first["n_iter"]
     shifted = None if callback is None else (lambda k, x: callback(k + n1, x))
-    try:
-        second = metric_split.run_metric_split(solver, first, max_iter=max_iter - n1,
-                                               callback=shifted)
-    except np.linalg.LinAlgError:
-        # A L⁺ Aᵀ singular (some Aᵀλ constant): the first stage goes on from its point.
+    second = None
+    if solver.feasible(first["x"]):
+        # (A ball with no feasible point yet stays with the first stage, which asks
+        # whether one exists at all.)
+        try:
+            second = metric_split.run_metric_split(solver, first, max_iter=max_iter - n1,
+                                                   callback=shifted)
+        except np.linalg.LinAlgError:
+            pass  # A L⁺ Aᵀ singular (some Aᵀλ constant)
+    if second is None:
+        # The first stage goes on from its point.
         second = solver.run(x0=first["x"], max_iter=max_iter - n1, callback=shifted)
     return _merge(first, second)
 
