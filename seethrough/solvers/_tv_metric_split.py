@@ -50,7 +50,13 @@ from seethrough.solvers._tv_data import GramSolver
 from seethrough.solvers._tv_kernels import LaplacianSolver, adjoint_into, fused_w_step, grad
 
 _MAX_WORK = 3e8
-"""Largest ``nnz(A) · m`` for which M is formed (about 0.3 s; 64² at 15 %: 2.4e7-3.4e7)."""
+"""Largest ``nnz(A) · m`` for which M is formed for the equality and the ball (64² at 15 %:
+2.4e7-3.4e7).  At 128² (1.1e9) forming and factoring M takes 2 s and the ball's
+eigendecomposition 4 s, while the first stage certifies random equality data at 50-120
+iterations (about 1 s) and the ball in 1,800-1,900 (8.6-9.3 s; with this stage: 12.7 s)."""
+_MAX_WORK_PENALTY = 2e9
+"""... and for the penalty, which the first stage does not certify within 3,000 iterations
+at 128² (16-18 s); this stage did in 580-640 (7.6-8.1 s, of which 1.9-2.0 s setup)."""
 _PIVOT_RTOL = 1e-12  # smallest squared pivot of M's factor, relative to the largest
 _CHUNK = 256  # rays whose L⁺ aᵢ are held at once while M is formed
 _RELAX = 1.9  # measured at 64² random: 1,100-1,320 iterations against 1,210-1,550 at 1.6
@@ -250,8 +256,9 @@ def ball_shift(eig, rh, lh, eps, delta0):  # pragma: no cover - compiled
 
 def available(s: Any) -> bool:
     """Whether the solver state ``s`` (``tv._ADMM``) admits this stage."""
-    if (s.nonneg or s.isotropic or s.keep.size != s.n or s.A_eff.shape[0] == 0
-            or work(s.A_eff) > _MAX_WORK):
+    if s.nonneg or s.isotropic or s.keep.size != s.n or s.A_eff.shape[0] == 0:
+        return False
+    if work(s.A_eff) > (_MAX_WORK_PENALTY if s.constraint == "penalty" else _MAX_WORK):
         return False
     if s.constraint == "equality":
         return getattr(s.proj, "gram", None) is not None
