@@ -259,13 +259,15 @@ def tv(
     in the metric of D (``f = argmin ‖Df − g‖²`` over ``{Af = b}``, the ball,
     or with the penalty added, through ``A L⁺ Aᵀ`` formed once;
     ``seethrough.solvers._tv_metric_split``), up to ``nnz(A) · m ≤ 3e8``
-    (64² at 15 %: 3.4e7).  Measured at 64², 15 %, tol 1e-4: random rays,
+    (64² at 15 %: 3.4e7; for the penalty 2e9, 128²).  Measured at 64², 15 %,
+    tol 1e-4: random rays,
     equality, certified in 1,100-1,320 iterations (0.8-1.2 s) where the first
     stage alone ended at max_iter = 5,000 (3.0-3.4 s, certified gaps
     1.7e-4-3.5e-4); on noisy data the penalty in 380-530 iterations
     (0.4-0.7 s) against 2,730-3,000 (2.0-2.1 s), the ball in 380-540
-    (0.5-0.9 s) against 1,110-1,320 (0.8-1.0 s).  ``info["stage"]`` is then
-    ``"metric split"``.
+    (0.5-0.9 s) against 1,110-1,320 (0.8-1.0 s); at 128² the penalty in
+    540-640 (7.6-8.6 s) where the first stage ended at max_iter = 3,000
+    (16-18 s).  ``info["stage"]`` is then ``"metric split"``.
 
     **Support identification and polishing.**  Every 10 iterations (backing
     off geometrically), the differences that ADMM's shrinkage sets to zero
