@@ -283,10 +283,10 @@ def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
         best["gap"] = max(best["obj"] - best["lb"], 0.0) / s.gap_scale(best["obj"])
     f = np.where(np.isfinite(x), x, 0.0)
     rho = _RHO / max(float(np.abs(f).max(initial=0.0)), 1e-12)
-    # Penalty: the data term (μ/2)‖Af − b‖² enters the f-step as the shift ρ/μ of M.
     if s.constraint == "ball":
         proj = BallMetricProjector(s.A_eff, s.b_eff, s.lap, eps=s.eps)
     else:
+        # Penalty: the data term (μ/2)‖Af − b‖² enters the f-step as the shift ρ/μ of M.
         shift = rho / s.mu if s.constraint == "penalty" else 0.0
         proj = MetricProjector(s.A_eff, s.b_eff, s.lap, shift=shift)
     w = grad(f, periodic)
