@@ -71,16 +71,27 @@ class LaplacianSolver:
         self.periodic = periodic
         lam = laplacian_eigenvalues(shape, "periodic" if periodic else "neumann")
         self.lam = lam[:, : shape[1] // 2 + 1] if periodic else lam
+        self._lam_pinv: np.ndarray | None = None
 
+    # The transforms act on the last two axes, so that a stack of maps is one call.
     def _fwd(self, r: np.ndarray) -> np.ndarray:
         if self.periodic:
-            return sfft.rfft2(r)
-        return sfft.dctn(r, type=2, norm="ortho")
+            return sfft.rfft2(r, axes=(-2, -1))
+        return sfft.dctn(r, type=2, norm="ortho", axes=(-2, -1))
 
     def _inv(self, rh: np.ndarray) -> np.ndarray:
         if self.periodic:
-            return sfft.irfft2(rh, s=self.shape)
-        return sfft.idctn(rh, type=2, norm="ortho")
+            return sfft.irfft2(rh, s=self.shape, axes=(-2, -1))
+        return sfft.idctn(rh, type=2, norm="ortho", axes=(-2, -1))
+
+    def pinv(self, r: np.ndarray) -> np.ndarray:
+        """``(DᵀD)⁺ r`` for a map ``(ny, nx)`` or a stack of maps ``(k, ny, nx)``."""
+        if self._lam_pinv is None:
+            inv = np.zeros_like(self.lam)
+            np.divide(1.0, self.lam, out=inv, where=self.lam > 0)
+            inv[0, 0] = 0.0  # the constant mode, the null space
+            self._lam_pinv = inv
+        return self._inv(self._fwd(r) * self._lam_pinv)
 
     def solve(self, r: np.ndarray, rho: float, c: float) -> np.ndarray:
         denom = rho * self.lam + c

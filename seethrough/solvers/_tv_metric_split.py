@@ -42,7 +42,6 @@ from typing import Any
 import numba
 import numpy as np
 import pandas as pd
-import scipy.fft as sfft
 import scipy.linalg as sla
 import scipy.sparse as sp
 
@@ -78,16 +77,49 @@ def work(A: sp.csr_array) -> float:
     return float(A.nnz) * A.shape[0]
 
 
-class MetricProjector:
-    """``f = argmin ‖D f − g‖²`` over ``{A f = b}`` on the full grid (see the module).
+class _MetricStep:
+    """What both f-steps share: A, Aᵀ, the row sums ℓ = A 1 and ``M = A L⁺ Aᵀ``."""
 
-    Raises ``numpy.linalg.LinAlgError`` when ``M = A L⁺ Aᵀ`` is not positive
+    def __init__(self, A: sp.csr_array, b: np.ndarray, lap: LaplacianSolver) -> None:
+        self.A, self.b, self.lap = A, b, lap
+        self.AT = sp.csr_array(A.T)
+        self.shape = lap.shape
+        self._div = np.empty(self.shape)
+        self.ell = A @ np.ones(A.shape[1])
+
+    def _metric_matrix(self) -> np.ndarray:
+        """``M = A L⁺ Aᵀ`` (Fortran order)."""
+        A, m = self.A, self.A.shape[0]
+        M = np.empty((m, m))
+        for start in range(0, m, _CHUNK):
+            stop = min(start + _CHUNK, m)
+            rays = A[start:stop].toarray().reshape(stop - start, *self.shape)
+            # Rows of M: (L⁺aᵢ)ᵀ Aᵀ, dense times sparse (measured 2.5× faster than
+            # A times the dense block at 64²).
+            M[start:stop] = self.lap.pinv(rays).reshape(stop - start, -1) @ self.AT
+        return np.asfortranarray(0.5 * (M + M.T))
+
+    def _unconstrained(self, g: np.ndarray, periodic: bool) -> np.ndarray:
+        """``L⁺ Dᵀ g``: the minimiser of ‖D f − g‖² with mean 0."""
+        adjoint_into(g, periodic, self._div)
+        return self.lap.pinv(self._div)
+
+    def _corrected(self, vq: np.ndarray, lam: np.ndarray, c: float) -> np.ndarray:
+        """``f = vq − L⁺ Aᵀ λ + c·1``."""
+        return vq - self.lap.pinv((self.AT @ lam).reshape(self.shape)) + c
+
+
+class MetricProjector(_MetricStep):
+    """``f = argmin ‖D f − g‖²`` over ``{A f = b}`` on the full grid (see the module);
+    with ``shift`` = ρ/μ the penalty's step (``A f − b = shift · λ``).
+
+    Raises ``numpy.linalg.LinAlgError`` when ``M + shift · I`` is not positive
     definite (some ``Aᵀλ`` constant, which ``L⁺`` does not see).
     """
 
     def __init__(self, A: sp.csr_array, b: np.ndarray, lap: LaplacianSolver, *,
                  shift: float = 0.0) -> None:
-        self._common(A, b, lap)
+        super().__init__(A, b, lap)
         self.shift = shift
         M = self._metric_matrix()
         M[np.diag_indices(M.shape[0])] += shift
@@ -108,50 +140,18 @@ class MetricProjector:
             msg = "ℓᵀ M⁻¹ ℓ is not positive"
             raise np.linalg.LinAlgError(msg)
 
-    def _common(self, A: sp.csr_array, b: np.ndarray, lap: LaplacianSolver) -> None:
-        self.A, self.b, self.lap = A, b, lap
-        self.AT = sp.csr_array(A.T)
-        self.shape = lap.shape
-        inv = np.where(lap.lam > 0, 1.0 / np.where(lap.lam > 0, lap.lam, 1.0), 0.0)
-        inv[0, 0] = 0.0  # the constant mode is L's null space
-        self._inv = inv
-        self._div = np.empty(self.shape)
-        self.ell = A @ np.ones(A.shape[1])
-
-    def _metric_matrix(self) -> np.ndarray:
-        """``M = A L⁺ Aᵀ`` (Fortran order)."""
-        A, m = self.A, self.A.shape[0]
-        M = np.empty((m, m))
-        for start in range(0, m, _CHUNK):
-            stop = min(start + _CHUNK, m)
-            rays = A[start:stop].toarray().reshape(stop - start, *self.shape)
-            # Rows of M: (L⁺aᵢ)ᵀ Aᵀ, dense times sparse (measured 2.5× faster than
-            # A times the dense block at 64²).
-            M[start:stop] = self._lplus(rays).reshape(stop - start, -1) @ self.AT
-        return np.asfortranarray(0.5 * (M + M.T))
-
-    def _lplus(self, R: np.ndarray) -> np.ndarray:
-        """``L⁺`` applied to each image of ``R`` (..., ny, nx)."""
-        if self.lap.periodic:
-            return sfft.irfft2(sfft.rfft2(R, axes=(-2, -1)) * self._inv, s=self.shape,
-                               axes=(-2, -1))
-        rh = sfft.dctn(R, type=2, norm="ortho", axes=(-2, -1))
-        return sfft.idctn(rh * self._inv, type=2, norm="ortho", axes=(-2, -1))
-
     def _matvec(self, h: np.ndarray) -> np.ndarray:
-        return self.A @ self._lplus((self.AT @ h).reshape(self.shape)).ravel() + self.shift * h
+        return self.A @ self.lap.pinv((self.AT @ h).reshape(self.shape)).ravel() + self.shift * h
 
     def project(self, g: np.ndarray, periodic: bool) -> np.ndarray:
         """The f-step for the difference field ``g`` (2, ny, nx)."""
-        adjoint_into(g, periodic, self._div)
-        vq = self._lplus(self._div)
+        vq = self._unconstrained(g, periodic)
         h = self.gram.solve(self.A @ vq.ravel() - self.b)
         c = -float(self.ell @ h) / self.ell_m_ell
-        lam = h + c * self.m_ell
-        return vq - self._lplus((self.AT @ lam).reshape(self.shape)) + c
+        return self._corrected(vq, h + c * self.m_ell, c)
 
 
-class BallMetricProjector(MetricProjector):
+class BallMetricProjector(_MetricStep):
     """``f = argmin ‖D f − g‖²`` over ``{‖A f − b‖ ≤ eps}`` on the full grid.
 
     When the nearest unconstrained minimiser ``L⁺Dᵀg + c·1`` (c the best
@@ -164,30 +164,30 @@ class BallMetricProjector(MetricProjector):
 
     def __init__(self, A: sp.csr_array, b: np.ndarray, lap: LaplacianSolver, *,
                  eps: float) -> None:
-        self._common(A, b, lap)
+        super().__init__(A, b, lap)
+        self.ell2 = float(self.ell @ self.ell)
+        if not self.ell2 > 0:
+            msg = "no ray meets the grid"
+            raise np.linalg.LinAlgError(msg)
         lam, Q = sla.eigh(self._metric_matrix(), overwrite_a=True, check_finite=False)
         self.eig = np.maximum(lam, 0.0)  # M is positive semi-definite: rounding below 0
         self.Q = Q
         self.QT = np.ascontiguousarray(Q.T)
         self.ell_hat = self.QT @ self.ell
-        self.ell2 = float(self.ell @ self.ell)
         self.eps = eps
         self.delta = 1.0  # the last step's shift: the next search starts there
-        if not self.ell2 > 0:
-            msg = "no ray meets the grid"
-            raise np.linalg.LinAlgError(msg)
 
     def project(self, g: np.ndarray, periodic: bool) -> np.ndarray:
-        adjoint_into(g, periodic, self._div)
-        vq = self._lplus(self._div)
+        """The f-step for the difference field ``g`` (2, ny, nx)."""
+        vq = self._unconstrained(g, periodic)
         r = self.A @ vq.ravel() - self.b
         c0 = -float(self.ell @ r) / self.ell2
         if float(np.linalg.norm(r + c0 * self.ell)) <= self.eps:
             return vq + c0
         rh = self.QT @ r
         self.delta, c = ball_shift(self.eig, rh, self.ell_hat, self.eps, self.delta)
-        lam = self.Q @ ((rh + c * self.ell_hat) / (self.eig + self.delta))
-        return vq - self._lplus((self.AT @ lam).reshape(self.shape)) + c
+        return self._corrected(vq, self.Q @ ((rh + c * self.ell_hat) / (self.eig + self.delta)),
+                               c)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -266,22 +266,18 @@ def available(s: Any) -> bool:
 
 
 def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
-    """ADMM of this module from the result ``first`` of the first stage.
+    """ADMM of this module from the result ``first`` of the first stage, whose
+    point ``first["x"]`` is feasible (the caller's condition).
 
     Returns a result dict like ``tv._ADMM.run`` (iterations counted from 1);
     the best point and bound of ``first`` are kept.  Raises
     ``numpy.linalg.LinAlgError`` when the stage cannot be set up.
     """
     periodic, iso = s.periodic, s.isotropic
-    x = first["x"]
-    feasible = bool(np.isfinite(x).all() and s.feasible(x))
-    best = {"x": x, "obj": s.objective(x) if feasible else math.inf,
-            "lb": first["lower_bound"] if math.isfinite(first["lower_bound"]) else -math.inf,
-            "gap": first["gap"], "polished": first["info"]["polished"],
-            "y": first["y_scaled"], "z": first["z"]}
-    if math.isfinite(best["obj"]):
-        best["gap"] = max(best["obj"] - best["lb"], 0.0) / s.gap_scale(best["obj"])
-    f = np.where(np.isfinite(x), x, 0.0)
+    f = first["x"]
+    best = {"x": f, "obj": s.objective(f), "lb": first["lower_bound"],
+            "polished": first["info"]["polished"], "y": first["y_scaled"], "z": first["z"]}
+    best["gap"] = max(best["obj"] - best["lb"], 0.0) / s.gap_scale(best["obj"])
     rho = _RHO / max(float(np.abs(f).max(initial=0.0)), 1e-12)
     if s.constraint == "ball":
         proj = BallMetricProjector(s.A_eff, s.b_eff, s.lap, eps=s.eps)
@@ -338,7 +334,7 @@ def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
         if converged:
             break
     x = best["x"]
-    objective = s.objective(x) if math.isfinite(best["obj"]) else first["objective"]
+    objective = s.objective(x)
     info = dict(first["info"])
     info.update(gap=best["gap"],
                 lower_bound=best["lb"] if math.isfinite(best["lb"]) else math.nan,

@@ -260,8 +260,8 @@ def tv(
     or with the penalty added, through ``A L⁺ Aᵀ`` formed once;
     ``seethrough.solvers._tv_metric_split``), up to ``nnz(A) · m ≤ 3e8``
     (64² at 15 %: 3.4e7; for the penalty 2e9, 128²).  Measured at 64², 15 %,
-    tol 1e-4: random rays,
-    equality, certified in 1,100-1,320 iterations (0.8-1.2 s) where the first
+    tol 1e-4: random rays, equality, certified in 1,100-1,320 iterations
+    (0.8-1.2 s) where the first
     stage alone ended at max_iter = 5,000 (3.0-3.4 s, certified gaps
     1.7e-4-3.5e-4); on noisy data the penalty in 380-530 iterations
     (0.4-0.7 s) against 2,730-3,000 (2.0-2.1 s), the ball in 380-540
