@@ -24,6 +24,7 @@ a chosen set of edges: a graph-Laplacian solve.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -180,6 +181,12 @@ class Repairer:
         return delta.reshape(2, ny, nx), phi[self.singular_roots]
 
 
+_OVER_RELAX = 1.9
+"""ω of the alternating projections in :func:`certify` (measured, the corrections to reach
+the scaling that certifies tol = 1e-4, ω = 1 → 1.9: 64² coordinated anisotropic 16 → 8,
+128² random 30 → 21, 32² coordinated 60 → 57; the isotropic faces stop before projecting)."""
+
+
 def certify(
     z0: np.ndarray,
     y: np.ndarray,
@@ -200,8 +207,10 @@ def certify(
     λ = Gᵀz − Aᵀy may stay positive there; elsewhere λ is driven to 0.
     Up to ``n_project`` alternating projections pull z into the unit ball(s);
     they stop once max ‖z_cell‖ ≤ ``stop_gamma`` (the scaling that already
-    certifies the caller's tolerance; each projection shrinks the excess by
-    about a third on the measured faces).
+    certifies the caller's tolerance; each plain projection shrinks the excess
+    by about a third on the measured faces, and they are over-relaxed by
+    ``_OVER_RELAX``), and, when ``stop_gamma`` > 1, as soon as the rate of the
+    last one cannot bring them there in the projections left.
     """
     shape = repairer.shape
     periodic = repairer.periodic
@@ -234,22 +243,35 @@ def certify(
     delta, _ = repairer.correction(t)
     z = z0 + delta
     # Alternating projections between the unit ball(s) and the affine set of fields
-    # with the same divergence (von Neumann): pulls the min-norm correction inside.
+    # with the same divergence (von Neumann), over-relaxed: z + ω (P_affine P_ball z − z)
+    # is an affine combination of two fields of the affine set, so it stays exactly on
+    # it, and only the scaling γ depends on how well the steps converge (the field with
+    # the smallest γ seen is kept).  Given a ``stop_gamma`` above 1 they stop where the
+    # rate of the last step cannot reach it in the steps left (the excess over 1 falls
+    # about geometrically: measured at 64² coordinated, by 0.32 a step on an anisotropic
+    # face that certifies after 5, by 0.7-0.95 on an isotropic one that never does,
+    # where the 20 steps cost 12 ms).
     target = grad_adjoint(z, periodic).ravel()[keep]
-    for k in range(n_project):
+    goal = max(1.0 + 1e-12, stop_gamma) - 1.0
+    predict = stop_gamma > 1.0
+    best_z, best_top = z, math.inf
+    excess = math.inf
+    for k in range(n_project + 1):
         mag_c = np.hypot(z[0], z[1]) if isotropic else np.abs(z)
         top = float(mag_c.max(initial=0.0))
-        if top <= max(1.0 + 1e-12, stop_gamma) or (k == 0 and top > 1.5):
-            break  # inside already, or too far out for a few projections to help
+        if top < best_top:
+            best_z, best_top = z, top
+        rate, excess = (top - 1.0) / excess, top - 1.0
+        if (k == n_project or excess <= goal or (k == 0 and top > 1.5)
+                or (predict and k >= 2
+                    and (rate >= 1.0 or excess * rate ** (n_project - k) > goal))):
+            break  # done, inside already, or too far out for the projections left
         zc = z / np.maximum(mag_c, 1.0)
         d2, _ = repairer.correction(target - grad_adjoint(zc, periodic).ravel()[keep])
-        z = zc + d2
+        z = z + _OVER_RELAX * (zc + d2 - z)
+    z = best_z
     res = grad_adjoint(z, periodic).ravel()[keep] - aty
     infeas = float(np.max(-res)) if nonneg else float(np.max(np.abs(res)))
     infeas = max(infeas, 0.0)
-    if isotropic:
-        mag = float(np.hypot(z[0], z[1]).max(initial=0.0))
-    else:
-        mag = float(np.abs(z).max(initial=0.0))
-    gamma = max(1.0, mag)
+    gamma = max(1.0, best_top)
     return Repaired(z=z, y=y, gamma=gamma, infeasibility=infeas)

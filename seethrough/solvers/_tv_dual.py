@@ -21,9 +21,19 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numba
 import numpy as np
 
+from seethrough.solvers._lapack_pair import _symv_columns
 from seethrough.solvers._tv_kernels import adjoint_into, dual_field_step, grad, grad_adjoint
+
+_FUSED_MAX_ROWS = 1024
+"""Equality data with at most this many rows (after the dependent ones are dropped) run the
+whole FISTA loop in one compiled call (:func:`_fista_equality`): the array loop spent about
+half of a step between its calls (measured, 100 steps with the explicit inverse: 48², 346
+rays, 8.0 ms against 17; 64², 614 rays, 21 ms against 43; 80², 960 rays, 47 ms against
+60).  Above it the symmetric product (on both cores in the array loop, on one here) is
+most of a step."""
 
 
 def dual_field(s: Any, x: np.ndarray, *, n_iter: int = 200, refit_every: int = 1,
@@ -82,6 +92,17 @@ def dual_field(s: Any, x: np.ndarray, *, n_iter: int = 200, refit_every: int = 1
     zk, t = z.copy(), 1.0
     step = 1.0 / 8.0  # 1 / ‖D‖² for the 2-D forward differences
     ny, nx = s.shape
+    gram = getattr(s.fit, "gram", None) if y_fixed is None else None
+    if (gram is not None and refit_every == 1 and n_iter > 0
+            and gram.M.shape[0] <= _FUSED_MAX_ROWS):
+        gram.calls += n_iter  # the solves the loop makes, for the switch's count
+        slots = np.empty(0, np.int64) if gram.slots is None else gram.slots.astype(np.int64)
+        _fista_equality(z, zk, n_iter, np.ascontiguousarray(free),
+                        np.ascontiguousarray(fixed_z, dtype=float), step, periodic,
+                        s.isotropic, *_unsigned_csr(s.fit, "A"), *_unsigned_csr(s.fit, "AT"),
+                        gram.M.reshape(-1, order="F"), gram.M.shape[0], gram.explicit,
+                        slots, keep.astype(np.int64))
+        return z, fit_y(z)
     y = fit_y(z)
     aty = s.AT_eff @ y
     full = np.zeros(ny * nx)  # the zero cells stay 0
@@ -104,3 +125,99 @@ def dual_field(s: Any, x: np.ndarray, *, n_iter: int = 200, refit_every: int = 1
                         (t - 1.0) / t_new, periodic, s.isotropic)
         t = t_new
     return z, fit_y(z)
+
+
+def _unsigned_csr(fit: Any, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``fit.<name>`` as CSR arrays with uint32 indices (made once per fit)."""
+    cache = fit.__dict__.setdefault("_unsigned_csr", {})
+    if name not in cache:
+        M = getattr(fit, name)
+        cache[name] = (M.indptr.astype(np.uint32), M.indices.astype(np.uint32),
+                       np.ascontiguousarray(M.data, dtype=float))
+    return cache[name]
+
+
+@numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
+def _csr_times(indptr, indices, data, x, out):  # pragma: no cover - compiled
+    """``out ← M x`` for M in CSR arrays, row by row.
+
+    Unsigned indices (no negative-index wrap to test) and reassociated sums let the
+    row's dot product vectorise: measured at 64², 614 rays, 27 µs against scipy's 52
+    (int32 indices: 94-141 µs)."""
+    for i in range(out.size):
+        acc = 0.0
+        for p in range(indptr[i], indptr[i + 1]):
+            acc += data[p] * x[indices[p]]
+        out[i] = acc
+
+
+@numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
+def _cholesky_solve(u_flat, m, r, out):  # pragma: no cover - compiled
+    """``out ← (UᵀU)⁻¹ r`` for U upper triangular, ``u_flat`` its Fortran array: Uᵀh = r
+    by dot products with U's columns, then U x = h by axpys with them (both contiguous)."""
+    for j in range(m):
+        col = u_flat[j * m:j * m + j]
+        acc = 0.0
+        for i in range(j):
+            acc += col[i] * out[i]
+        out[j] = (r[j] - acc) / u_flat[j * m + j]
+    for j in range(m - 1, -1, -1):
+        xj = out[j] / u_flat[j * m + j]
+        out[j] = xj
+        col = u_flat[j * m:j * m + j]
+        for i in range(j):
+            out[i] -= col[i] * xj
+
+
+@numba.njit(cache=True, nogil=True)
+def _fista_equality(z, zk, n_iter, free, fixed, step, periodic, isotropic, a_ptr, a_idx,
+                    a_val, at_ptr, at_idx, at_val, gram_flat, mg, explicit, slots,
+                    keep):  # pragma: no cover - compiled
+    """The loop of :func:`dual_field` for the equality constraint, in place on z and zk.
+
+    Each step: u = (Dᵀ zk)_u, y = (AAᵀ)⁻¹ A u, then the projected gradient step on
+    ½‖u − Aᵀy‖² with momentum.  ``gram_flat`` is the m_g × m_g upper triangle (Fortran
+    order) of the explicit inverse (``explicit``) or of the Cholesky factor U, UᵀU = AAᵀ
+    (two triangular solves); the kept rows sit at ``slots`` when some were dropped.
+    """
+    ny, nx = z.shape[1], z.shape[2]
+    n_u = keep.size
+    m = a_ptr.size - 1
+    div = np.empty((ny, nx))
+    full = np.zeros((ny, nx))  # the zero cells stay 0
+    div_flat = div.reshape(-1)
+    full_flat = full.reshape(-1)
+    u = np.empty(n_u)
+    r = np.empty(m)
+    h_in = np.zeros(mg)
+    h_out = np.empty(mg)
+    y = np.empty(m)
+    aty = np.empty(n_u)
+    t = 1.0
+    for _ in range(n_iter):
+        adjoint_into(zk, periodic, div)
+        for i in range(n_u):
+            u[i] = div_flat[keep[i]]
+        _csr_times(a_ptr, a_idx, a_val, u, r)
+        if slots.size:
+            for i in range(m):
+                h_in[slots[i]] = r[i]
+        else:
+            h_in[:] = r
+        if explicit:
+            h_out[:] = 0.0
+            _symv_columns(gram_flat, mg, h_in, 0, mg, h_out)
+        else:
+            _cholesky_solve(gram_flat, mg, h_in, h_out)
+        if slots.size:
+            for i in range(m):
+                y[i] = h_out[slots[i]]
+        else:
+            y[:] = h_out
+        _csr_times(at_ptr, at_idx, at_val, y, aty)
+        for i in range(n_u):
+            full_flat[keep[i]] = u[i] - aty[i]
+        t_new = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
+        dual_field_step(zk, z, full, free, fixed, step, (t - 1.0) / t_new, periodic,
+                        isotropic)
+        t = t_new

@@ -1,0 +1,124 @@
+"""The dual certificate of the fast TV solver: repaired fields are dual feasible, bounds valid."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+from seethrough import Grid
+from seethrough.maps import builtin_map
+from seethrough.rays import ray_matrix
+from seethrough.sampling import sample
+from seethrough.solvers import _tv_certificate as cert_module
+from seethrough.solvers._tv_certificate import Repairer, certify
+from seethrough.solvers._tv_kernels import grad
+
+formulations = pytest.importorskip("formulations")
+
+
+def _dense_difference(shape: tuple[int, int]) -> np.ndarray:
+    """D of Eq. 16 (periodic) as a dense (2n, n) matrix, column by column."""
+    n = shape[0] * shape[1]
+    return np.stack([grad(e.reshape(shape), True).ravel() for e in np.eye(n)], axis=1)
+
+
+@pytest.fixture(scope="module")
+def face():
+    """A 12 × 12 anisotropic equality problem, its cvxpy optimum and the optimum's flat edges."""
+    grid = Grid((12, 12))
+    tx, rx = sample(grid, "random", rate=25.0, seed=4)
+    A = ray_matrix(grid, tx, rx).tocsr()
+    alpha = builtin_map("fig13", grid.shape).astype(float).ravel()
+    b = A @ alpha
+    ref = formulations.tv(A, b, grid, norm="anisotropic", constraint="equality",
+                          boundary="periodic")
+    x = np.asarray(ref.x, dtype=float).reshape(grid.shape)
+    g = grad(x, True).ravel()
+    flat = np.flatnonzero(np.abs(g) <= 1e-6 * np.abs(g).max())
+    # The dual LP, max bᵀy s.t. Dᵀz = Aᵀy, |z| ≤ 1, solved by HiGHS: an optimal dual pair.
+    n, m = grid.n, A.shape[0]
+    D = _dense_difference(grid.shape)
+    lp = linprog(np.concatenate([np.zeros(2 * n), -b]),
+                 A_eq=np.hstack([D.T, -A.toarray().T]), b_eq=np.zeros(n),
+                 bounds=[(-1.0, 1.0)] * (2 * n) + [(None, None)] * m, method="highs")
+    assert lp.status == 0
+    return {"A": A, "b": b, "x": x, "g": g, "flat": flat, "optimum": ref.objective,
+            "shape": grid.shape, "D": D, "z_star": lp.x[:2 * n], "y_star": lp.x[2 * n:],
+            "dual_optimum": -lp.fun}
+
+
+def _perturbed(face, amplitude: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The optimal dual pair with noise of ``amplitude`` on z's free edges and on y."""
+    rng = np.random.default_rng(seed)
+    z0 = face["z_star"].copy()
+    z0[face["flat"]] += rng.uniform(-amplitude, amplitude, face["flat"].size)
+    y = face["y_star"] + 0.1 * amplitude * rng.standard_normal(face["y_star"].size)
+    return z0.reshape(2, *face["shape"]), y
+
+
+def _kwargs(face) -> dict:
+    n = face["shape"][0] * face["shape"][1]
+    rep = Repairer(face["shape"], True, np.arange(n), face["flat"])
+    return {"A_u": face["A"], "AT_u": face["A"].T.tocsr(), "repairer": rep,
+            "isotropic": False, "nonneg": False}
+
+
+def test_an_optimal_dual_pair_certifies_the_optimum(face) -> None:
+    """HiGHS's optimal dual pair goes through the repair unchanged: γ = 1, no residual,
+    and its bound is cvxpy's optimum."""
+    assert face["dual_optimum"] == pytest.approx(face["optimum"], rel=1e-7)
+    out = certify(face["z_star"].reshape(2, *face["shape"]), face["y_star"], n_project=20,
+                  **_kwargs(face))
+    assert out.gamma == pytest.approx(1.0, abs=1e-7)
+    assert out.infeasibility <= 1e-7
+    assert face["b"] @ out.y / out.gamma == pytest.approx(face["optimum"], rel=1e-6)
+
+
+@pytest.mark.parametrize("n_project", [0, 20])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_repaired_field_is_dual_feasible_and_its_bound_is_below_the_optimum(face, n_project,
+                                                                           seed) -> None:
+    """certify's (z/γ, y/γ): |z/γ| ≤ 1, the reported residual of Dᵀz = Aᵀy is the true one,
+    and weak duality puts bᵀy/γ − residual·‖x‖₁ below the cvxpy optimum."""
+    A, b, shape, D = face["A"], face["b"], face["shape"], face["D"]
+    n = shape[0] * shape[1]
+    # A dual pair off the optimum (the correction and the projections have work), and a
+    # field far outside the box (the projections are skipped).
+    z0, y = _perturbed(face, 0.2, seed)
+    if seed == 2:
+        z0 = np.sign(face["g"])
+        z0[face["flat"]] = np.random.default_rng(7).uniform(-1.3, 1.3, face["flat"].size)
+        z0 = z0.reshape(2, *shape)
+        y = np.linalg.lstsq(A.toarray().T, D.T @ z0.ravel(), rcond=None)[0]
+    out = certify(z0, y, n_project=n_project, **_kwargs(face))
+    z = out.z.ravel()
+    assert out.gamma == pytest.approx(max(1.0, np.abs(z).max()), rel=1e-12)
+    assert np.abs(z / out.gamma).max() <= 1.0 + 1e-12
+    # The field only moved on the free (flat) edges (elsewhere by rounding: the projection
+    # of HiGHS's 1 + 4e-16 and the relaxation's overshoot).
+    fixed = np.setdiff1d(np.arange(2 * n), face["flat"])
+    np.testing.assert_allclose(z[fixed], z0.ravel()[fixed], rtol=0, atol=1e-14)
+    residual = np.abs(D.T @ z - A.toarray().T @ out.y).max()
+    assert out.infeasibility == pytest.approx(residual, rel=1e-6, abs=1e-12)
+    bound = (b @ out.y - out.infeasibility * np.abs(face["x"]).sum()) / out.gamma
+    assert bound <= face["optimum"] * (1 + 1e-9)
+
+
+def test_relaxed_projections_keep_the_divergence_and_lower_gamma(face, monkeypatch) -> None:
+    """Over-relaxed projections stay on the affine set of the first correction (the same
+    Dᵀz to rounding) and lower γ from where the correction alone leaves it, for ω = 1 and
+    the default; both reach the same γ (measured: 1.08 → 1.005 on this face)."""
+    D = face["D"]
+    z0, y = _perturbed(face, 0.1, 1)
+    kwargs = _kwargs(face)
+    plain = certify(z0, y, n_project=0, **kwargs)
+    assert 1.0 < plain.gamma < 1.5  # the projections have something to do
+    gammas = {}
+    for omega in (1.0, cert_module._OVER_RELAX):
+        monkeypatch.setattr(cert_module, "_OVER_RELAX", omega)
+        out = certify(z0, y, n_project=30, **kwargs)
+        np.testing.assert_allclose(D.T @ out.z.ravel(), D.T @ plain.z.ravel(), atol=1e-10)
+        assert out.gamma < 1.0 + 0.2 * (plain.gamma - 1.0)
+        gammas[omega] = out.gamma
+    assert gammas[1.0] == pytest.approx(gammas[cert_module._OVER_RELAX], abs=1e-3)
