@@ -86,16 +86,19 @@ def dual_field(s: Any, x: np.ndarray, *, n_iter: int = 200, refit_every: int = 1
             zp = np.clip(z, -1.0, 1.0)
         return np.where(free, zp, fixed_z)
 
-    if y_fixed is None:
-        s.fit.expect_solves(n_iter // refit_every + 2)
     z = fixed_z.copy() if z0 is None else project(z0)
     zk, t = z.copy(), 1.0
     step = 1.0 / 8.0  # 1 / ‖D‖² for the 2-D forward differences
     ny, nx = s.shape
     gram = getattr(s.fit, "gram", None) if y_fixed is None else None
-    if (gram is not None and refit_every == 1 and n_iter > 0
-            and gram.M.shape[0] <= _FUSED_MAX_ROWS):
-        gram.calls += n_iter  # the solves the loop makes, for the switch's count
+    fused = (gram is not None and refit_every == 1 and n_iter > 0
+             and gram.M.shape[0] <= _FUSED_MAX_ROWS)
+    if y_fixed is None and not fused:
+        s.fit.expect_solves(n_iter // refit_every + 2)
+    if fused:
+        # The compiled loop's solves do not count towards the Gram solver's switch to
+        # the explicit inverse: with the factor they cost 0.13 ms against 0.05 at
+        # m = 614, so 100 steps lose 8.5 ms where making the inverse costs 10-12 ms.
         slots = np.empty(0, np.int64) if gram.slots is None else gram.slots.astype(np.int64)
         _fista_equality(z, zk, n_iter, np.ascontiguousarray(free),
                         np.ascontiguousarray(fixed_z, dtype=float), step, periodic,
