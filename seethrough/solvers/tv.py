@@ -280,7 +280,9 @@ def tv(
     piecewise constant (measured at 64² with coordinated rays: certified at
     iteration 10 instead of 450), and otherwise ADMM goes on.  The face's
     dual field comes from FISTA (Beck & Teboulle 2009) on the free part of
-    ∂TV, whose steps run as two fused numba sweeps (0.18 ms a step at 64²);
+    ∂TV, whose steps run as two fused numba sweeps (0.18 ms a step at 64²),
+    or, for equality data with up to 1,024 rays, as one compiled loop (0.2
+    ms a step at 64² with the sparse products and the Gram solve inside);
     the face is tried first, and the certificate at the ADMM iterate is
     computed only when the face does not certify.
 
@@ -288,7 +290,8 @@ def tv(
     ``x`` (feasible to rounding for ``"equality"``; ``‖Ax − b‖ ≤ eps(1 + tol)``
     for ``"ball"``) and an exactly dual-feasible pair ``(z, y)`` (the ADMM
     multipliers, or the polished face's, corrected by a minimum-norm graph
-    Laplacian solve and scaled into the unit ball) give
+    Laplacian solve, pulled towards the unit ball by over-relaxed alternating
+    projections, and scaled into it) give
     ``(P(x) − D(z, y)) ≤ tol · max(|P(x)|, 1e-9 P(x⁰), 1e-12)`` — a certified
     relative duality gap, with an absolute floor a billionth of the starting
     point's objective P(x⁰) so that an optimum of 0 (a constant map that fits
