@@ -87,3 +87,16 @@ def test_dual_field_is_the_dense_fista(isotropic, case, fused_rows, explicit,
     z, _ = _tv_dual.dual_field(s, x, n_iter=30)
     want = _dense_fista(s.A_eff.toarray(), shape, False, isotropic, x, s.keep, 30)
     np.testing.assert_allclose(z, want, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("m", [1, 3, 4, 5, 8, 11, 64, 130])
+def test_cholesky_solve_is_numpys_solve(m) -> None:
+    """The compiled two-sweep solve with a Cholesky factor against numpy.linalg.solve."""
+    rng = np.random.default_rng(m)
+    X = rng.standard_normal((m, m))
+    M = X @ X.T + m * np.eye(m)
+    U = np.asfortranarray(np.linalg.cholesky(M).T)
+    r = rng.standard_normal(m)
+    out = np.empty(m)
+    _tv_dual._cholesky_solve(U.reshape(-1, order="F"), m, r, out)
+    np.testing.assert_allclose(out, np.linalg.solve(M, r), rtol=1e-12, atol=1e-14)

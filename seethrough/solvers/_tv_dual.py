@@ -156,20 +156,65 @@ def _csr_times(indptr, indices, data, x, out):  # pragma: no cover - compiled
 
 @numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
 def _cholesky_solve(u_flat, m, r, out):  # pragma: no cover - compiled
-    """``out ← (UᵀU)⁻¹ r`` for U upper triangular, ``u_flat`` its Fortran array: Uᵀh = r
-    by dot products with U's columns, then U x = h by axpys with them (both contiguous)."""
-    for j in range(m):
-        col = u_flat[j * m:j * m + j]
-        acc = 0.0
+    """``out ← (UᵀU)⁻¹ r`` for U upper triangular, ``u_flat`` its Fortran array.
+
+    Uᵀh = r by dot products with U's columns, then U x = h by axpys with them, both
+    four columns at a time so that each load of h serves four of them (measured on
+    one core: m = 614, 100 µs against 164 one column at a time and 105 for two BLAS
+    dtrsv; m = 1,023, 332 against 684).
+    """
+    j = 0
+    while j + 4 <= m:  # forward, blocks of four
+        c0 = u_flat[j * m:j * m + j]
+        c1 = u_flat[(j + 1) * m:(j + 1) * m + j]
+        c2 = u_flat[(j + 2) * m:(j + 2) * m + j]
+        c3 = u_flat[(j + 3) * m:(j + 3) * m + j]
+        a0 = a1 = a2 = a3 = 0.0
         for i in range(j):
-            acc += col[i] * out[i]
-        out[j] = (r[j] - acc) / u_flat[j * m + j]
-    for j in range(m - 1, -1, -1):
-        xj = out[j] / u_flat[j * m + j]
-        out[j] = xj
+            hi = out[i]
+            a0 += c0[i] * hi
+            a1 += c1[i] * hi
+            a2 += c2[i] * hi
+            a3 += c3[i] * hi
+        acc = (a0, a1, a2, a3)
+        for q in range(4):  # the 4 × 4 diagonal block
+            jq = j + q
+            v = r[jq] - acc[q]
+            for p in range(q):
+                v -= u_flat[jq * m + j + p] * out[j + p]
+            out[jq] = v / u_flat[jq * m + jq]
+        j += 4
+    while j < m:  # forward, the last m mod 4 columns
         col = u_flat[j * m:j * m + j]
+        acc1 = 0.0
         for i in range(j):
-            out[i] -= col[i] * xj
+            acc1 += col[i] * out[i]
+        out[j] = (r[j] - acc1) / u_flat[j * m + j]
+        j += 1
+    j1 = m
+    j0 = m - m % 4
+    while j1 > 0:  # backward: the last m mod 4 columns, then blocks of four
+        for jj in range(j1 - 1, j0 - 1, -1):  # within the block
+            xj = out[jj] / u_flat[jj * m + jj]
+            out[jj] = xj
+            for i in range(j0, jj):
+                out[i] -= u_flat[jj * m + i] * xj
+        if j1 - j0 == 4:
+            c0 = u_flat[j0 * m:j0 * m + j0]
+            c1 = u_flat[(j0 + 1) * m:(j0 + 1) * m + j0]
+            c2 = u_flat[(j0 + 2) * m:(j0 + 2) * m + j0]
+            c3 = u_flat[(j0 + 3) * m:(j0 + 3) * m + j0]
+            x0, x1, x2, x3 = out[j0], out[j0 + 1], out[j0 + 2], out[j0 + 3]
+            for i in range(j0):
+                out[i] -= c0[i] * x0 + c1[i] * x1 + c2[i] * x2 + c3[i] * x3
+        else:
+            for jj in range(j0, j1):
+                col = u_flat[jj * m:jj * m + j0]
+                xj = out[jj]
+                for i in range(j0):
+                    out[i] -= col[i] * xj
+        j1 = j0
+        j0 = max(j1 - 4, 0)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -639,7 +639,8 @@ class _ADMM:
         self._eq_slack = self.proj.accepted_residual if self.constraint == "equality" else 0.0
         self._n_candidates = 0  # stalled nonneg candidates seen, for the support back-off
         self._next_support = 0
-        self.AT_eff = sp.csr_array(self.A_eff.T)
+        # The equality projector holds Aᵀ of its kept rows already.
+        self.AT_eff = self.proj.AT if self.constraint == "equality" else sp.csr_array(self.A_eff.T)
         self.lap = LaplacianSolver(self.shape, self.periodic)
         self._repairer: Repairer | None = None
         self._gap_floor = 0.0  # set by run() from its starting point
