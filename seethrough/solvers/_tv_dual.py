@@ -97,8 +97,8 @@ def dual_field(s: Any, x: np.ndarray, *, n_iter: int = 200, refit_every: int = 1
         s.fit.expect_solves(n_iter // refit_every + 2)
     if fused:
         # The compiled loop's solves do not count towards the Gram solver's switch to
-        # the explicit inverse: with the factor they cost 0.13 ms against 0.05 at
-        # m = 614, so 100 steps lose 8.5 ms where making the inverse costs 10-12 ms.
+        # the explicit inverse: with the factor they cost 0.10 ms against 0.05 at
+        # m = 614, so 100 steps lose 5 ms where making the inverse costs 10-12 ms.
         slots = np.empty(0, np.int64) if gram.slots is None else gram.slots.astype(np.int64)
         _fista_equality(z, zk, n_iter, np.ascontiguousarray(free),
                         np.ascontiguousarray(fixed_z, dtype=float), step, periodic,
