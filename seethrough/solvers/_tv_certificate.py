@@ -184,7 +184,8 @@ class Repairer:
 _OVER_RELAX = 1.9
 """ω of the alternating projections in :func:`certify` (measured, the corrections to reach
 the scaling that certifies tol = 1e-4, ω = 1 → 1.9: 64² coordinated anisotropic 16 → 8,
-128² random 30 → 21, 32² coordinated 60 → 57; the isotropic faces stop before projecting)."""
+128² random 30 → 21, 32² coordinated 60 → 57; on the isotropic faces measured, 64² coordinated
+and random, the counts did not change)."""
 
 
 def certify(

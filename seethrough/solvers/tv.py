@@ -281,7 +281,7 @@ def tv(
     iteration 10 instead of 450), and otherwise ADMM goes on.  The face's
     dual field comes from FISTA (Beck & Teboulle 2009) on the free part of
     ∂TV, whose steps run as two fused numba sweeps (0.18 ms a step at 64²),
-    or, for equality data with up to 1,024 rays, as one compiled loop (0.2
+    or, for equality data with up to 1,024 rays, as one compiled loop (0.2-0.3
     ms a step at 64² with the sparse products and the Gram solve inside);
     the face is tried first, and the certificate at the ADMM iterate is
     computed only when the face does not certify.
