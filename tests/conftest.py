@@ -9,9 +9,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from seethrough.solvers._tv_kernels import grad
+
 REPO = Path(__file__).resolve().parents[1]
+
+
+def dense_difference(shape: tuple[int, int], periodic: bool) -> np.ndarray:
+    """D of Eq. 16 as a dense (2n, n) matrix, built column by column from unit maps."""
+    n = shape[0] * shape[1]
+    return np.stack([grad(e.reshape(shape), periodic).ravel() for e in np.eye(n)], axis=1)
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:

@@ -13,14 +13,9 @@ from seethrough.sampling import sample
 from seethrough.solvers import _tv_certificate as cert_module
 from seethrough.solvers._tv_certificate import Repairer, certify
 from seethrough.solvers._tv_kernels import grad
+from tests.conftest import dense_difference
 
 formulations = pytest.importorskip("formulations")
-
-
-def _dense_difference(shape: tuple[int, int]) -> np.ndarray:
-    """D of Eq. 16 (periodic) as a dense (2n, n) matrix, column by column."""
-    n = shape[0] * shape[1]
-    return np.stack([grad(e.reshape(shape), True).ravel() for e in np.eye(n)], axis=1)
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +33,7 @@ def face():
     flat = np.flatnonzero(np.abs(g) <= 1e-6 * np.abs(g).max())
     # The dual LP, max bᵀy s.t. Dᵀz = Aᵀy, |z| ≤ 1, solved by HiGHS: an optimal dual pair.
     n, m = grid.n, A.shape[0]
-    D = _dense_difference(grid.shape)
+    D = dense_difference(grid.shape, True)
     lp = linprog(np.concatenate([np.zeros(2 * n), -b]),
                  A_eq=np.hstack([D.T, -A.toarray().T]), b_eq=np.zeros(n),
                  bounds=[(-1.0, 1.0)] * (2 * n) + [(None, None)] * m, method="highs")

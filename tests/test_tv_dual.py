@@ -10,7 +10,7 @@ import pytest
 import scipy.sparse as sp
 
 from seethrough.solvers import _tv_dual
-from seethrough.solvers._tv_kernels import grad
+from tests.conftest import dense_difference
 
 tv_module = importlib.import_module("seethrough.solvers.tv")
 
@@ -19,7 +19,7 @@ def _dense_fista(A: np.ndarray, shape, periodic: bool, isotropic: bool, x: np.nd
                  keep: np.ndarray, n_iter: int) -> np.ndarray:
     """FISTA on ½‖Π (Gᵀz)_u‖² over z in ∂TV(x), Π = I − Aᵀ(AAᵀ)⁺A (dense, from scratch)."""
     n = shape[0] * shape[1]
-    D = np.stack([grad(e.reshape(shape), periodic).ravel() for e in np.eye(n)], axis=1)
+    D = dense_difference(shape, periodic)
     Pi = np.eye(keep.size) - np.linalg.pinv(A) @ A
     g = (D @ x.ravel()).reshape(2, *shape)
     top = np.abs(g).max()

@@ -14,16 +14,12 @@ from seethrough.rays import ray_matrix
 from seethrough.sampling import sample, square_route
 from seethrough.solution import OPTIMAL
 from seethrough.solvers import tv
-from seethrough.solvers._tv_kernels import LaplacianSolver, grad
+from seethrough.solvers._tv_kernels import LaplacianSolver
 from seethrough.solvers._tv_metric_split import BallMetricProjector, MetricProjector
+from tests.conftest import dense_difference
 
 formulations = pytest.importorskip("formulations")
 tv_module = importlib.import_module("seethrough.solvers.tv")
-
-
-def _dense_difference(shape: tuple[int, int], periodic: bool) -> np.ndarray:
-    n = shape[0] * shape[1]
-    return np.stack([grad(e.reshape(shape), periodic).ravel() for e in np.eye(n)], axis=1)
 
 
 @pytest.mark.parametrize("boundary", ["periodic", "neumann"])
@@ -36,7 +32,7 @@ def test_metric_projection_solves_the_kkt_system(boundary) -> None:
     A = sp.csr_array(rng.random((m, n)) * (rng.random((m, n)) < 0.4))
     b = rng.standard_normal(m)
     g = rng.standard_normal((2, *shape))
-    D = _dense_difference(shape, periodic)
+    D = dense_difference(shape, periodic)
     kkt = np.block([[D.T @ D, A.toarray().T], [A.toarray(), np.zeros((m, m))]])
     want = np.linalg.solve(kkt, np.concatenate([D.T @ g.ravel(), b]))[:n]
     proj = MetricProjector(A, b, LaplacianSolver(shape, periodic))
@@ -110,7 +106,7 @@ def test_metric_projection_with_a_shift_solves_the_penalty_normal_equations(boun
     A = rng.random((m, n)) * (rng.random((m, n)) < 0.4)
     b = rng.standard_normal(m)
     g = rng.standard_normal((2, *shape))
-    D = _dense_difference(shape, periodic)
+    D = dense_difference(shape, periodic)
     want = np.linalg.solve(D.T @ D + A.T @ A / shift, D.T @ g.ravel() + A.T @ b / shift)
     proj = MetricProjector(sp.csr_array(A), b, LaplacianSolver(shape, periodic), shift=shift)
     np.testing.assert_allclose(proj.project(g, periodic).ravel(), want, rtol=1e-9, atol=1e-9)
@@ -140,7 +136,7 @@ def test_ball_metric_projection_matches_cvxpy(boundary, eps) -> None:
     A = rng.random((m, n)) * (rng.random((m, n)) < 0.4)
     b = 3.0 * rng.standard_normal(m)
     g = rng.standard_normal((2, *shape))
-    D = _dense_difference(shape, periodic)
+    D = dense_difference(shape, periodic)
     f = cp.Variable(n)
     prob = cp.Problem(cp.Minimize(0.5 * cp.sum_squares(D @ f - g.ravel())),
                       [cp.norm(A @ f - b, 2) <= eps])
