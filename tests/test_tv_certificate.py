@@ -117,3 +117,83 @@ def test_relaxed_projections_keep_the_divergence_and_lower_gamma(face, monkeypat
         assert out.gamma < 1.0 + 0.2 * (plain.gamma - 1.0)
         gammas[omega] = out.gamma
     assert gammas[1.0] == pytest.approx(gammas[cert_module._OVER_RELAX], abs=1e-3)
+
+
+def _penalty_instance(zero_cells: bool, nonneg: bool, isotropic: bool):
+    grid = Grid((8, 8))
+    tx, rx = sample(grid, "random", rate=30.0, seed=3)
+    A = ray_matrix(grid, tx, rx).tocsr()
+    alpha = builtin_map("fig13", grid.shape).astype(float)
+    zero = None
+    if zero_cells:
+        zero = np.zeros(grid.shape, dtype=bool)
+        zero[0, :4] = zero[5, 6] = True
+    b = A @ alpha.ravel() + 0.1 * np.random.default_rng(5).standard_normal(A.shape[0])
+    kw = dict(norm="isotropic" if isotropic else "anisotropic", constraint="penalty",
+              mu=20.0, boundary="periodic", zero=zero, nonneg=nonneg)
+    return grid, A, b, kw
+
+
+@pytest.mark.parametrize("isotropic", [False, True], ids=["l1", "l2"])
+@pytest.mark.parametrize("nonneg", [False, True], ids=["free", "nonneg"])
+@pytest.mark.parametrize("zero_cells", [False, True], ids=["all-unknown", "zero-cells"])
+def test_residual_charge_bounds_what_the_residual_costs_at_the_optimum(zero_cells, nonneg,
+                                                                      isotropic) -> None:
+    """Weak duality with a dual residual r is P(f*) ≥ D(y) + rᵀf*, at the optimum f*: the
+    charge, computed from a feasible point far from f* (0.2 f*, feasible for the penalty),
+    must be at least −rᵀf* (with f* from cvxpy) for every residual the bound may meet
+    (with every cell unknown, residuals that sum to 0): random sparse ones, and ones set
+    against f* where it is large, which ‖r‖∞ ‖0.2 f*‖₁ undercharges."""
+    import importlib
+
+    tv_module = importlib.import_module("seethrough.solvers.tv")
+    grid, A, b, kw = _penalty_instance(zero_cells, nonneg, isotropic)
+    ref = formulations.tv(A, b, grid, **kw)
+    assert ref.status == "optimal"
+    s = tv_module._ADMM(A, b, grid.shape, eps=None, tol=1e-6, **kw)
+    s.setup()
+    f_star = np.asarray(ref.x, dtype=float).ravel()[s.keep]
+    primal = s.objective(0.2 * np.asarray(ref.x, dtype=float).reshape(grid.shape))
+    rng = np.random.default_rng(int(zero_cells) + 2 * int(nonneg) + 4 * int(isotropic))
+    gtz = rng.standard_normal(s.keep.size)
+    old_short = 0
+    for k in range(50):
+        r = rng.standard_normal(s.keep.size) * (rng.random(s.keep.size) < 0.2)
+        if k % 2:
+            # Set against the optimum where it is large.
+            large = np.abs(f_star) > 0.5 * np.abs(f_star).max()
+            r = -(0.5 + rng.random(s.keep.size)) * np.sign(f_star) * large
+        if not zero_cells:
+            r -= r.mean()
+        cost = -float(r @ f_star)
+        charge = s._residual_charge(r, gtz, primal)
+        assert charge >= cost - 1e-9 * np.abs(r).sum()
+        bad = np.maximum(-r, 0.0) if nonneg else np.abs(r)
+        old_short += bad.max() * np.abs(0.2 * f_star).sum() < cost
+    if zero_cells and not isotropic:
+        assert old_short > 0  # residuals drawn here that ‖r‖∞ ‖x‖₁ undercharges
+
+def test_empty_rays_do_not_certify_a_point_above_the_optimum() -> None:
+    """A 4 × 4 isotropic penalty problem with zero cells and two empty rays (found by a
+    randomized comparison with cvxpy): the face dual at iteration 10 left a residual,
+    whose old charge let it certify a point 0.3 % above the optimum with gap 0."""
+    from seethrough.solvers import tv
+
+    A = np.zeros((4, 16))
+    A[0, [2, 6, 9, 10, 13]] = [0.453028635653273, 0.4530286356532731, 0.30996696123644973,
+                               0.14306167441682321, 0.4530286356532732]
+    A[1, [0, 4, 5, 9, 10, 14, 15]] = [0.5999628967083761, 0.029506371969264436,
+                                      0.5704565247391118, 0.05901274393852887,
+                                      0.5409501527698471, 0.08851911590779331,
+                                      0.5114437808005832]
+    b = np.array([0.738723399265811, 0.05214377382914769, 0.0, 0.0])
+    zero = np.zeros((4, 4), dtype=bool)
+    for i, j in [(0, 0), (0, 2), (0, 3), (1, 2), (2, 1), (2, 2)]:
+        zero[i, j] = True
+    kw = dict(norm="isotropic", constraint="penalty", mu=52.2881187326514,
+              boundary="periodic", zero=zero, nonneg=False)
+    out = tv(A, b, (4, 4), tol=1e-6, **kw)
+    ref = formulations.tv(A, b, (4, 4), **kw)
+    assert out.status == "optimal"
+    assert out.info["lower_bound"] <= ref.objective * (1 + 1e-8)
+    assert abs(out.objective - ref.objective) <= 1e-5 * ref.objective

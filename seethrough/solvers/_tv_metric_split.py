@@ -27,7 +27,8 @@ splitting approaches slowly: 3,000 iterations left the objective 3.7e-4 above
 the optimum.  This stage reached 1e-4 in 600-700 iterations, and certifies
 the 1e-4 gap in 1,100-1,320 on the same problems with the bound from a
 weighted average of its multiplier (the last multiplier's bound lags: 1.1e-4
-against 2.7e-5 after 3,000 iterations).  On noisy data (σ₀ = 0.1, μ = 1/σ₀²)
+against 2.7e-5 after 3,000 iterations); with ``_PROJECTIONS`` projections in
+its certificate, in 1,040-1,110.  On noisy data (σ₀ = 0.1, μ = 1/σ₀²)
 the anisotropic penalty certified in 330-1,080 iterations at 32² and 64²,
 where the first stage took 2,100-3,000, and the ball in 230-740 against
 710-1,320.  Forming M costs ``nnz(A) · m``
@@ -60,7 +61,13 @@ _PIVOT_RTOL = 1e-12  # smallest squared pivot of M's factor, relative to the lar
 _CHUNK = 256  # rays whose L⁺ aᵢ are held at once while M is formed
 _RELAX = 1.9  # measured at 64² random: 1,100-1,320 iterations against 1,210-1,550 at 1.6
 _CHECK_EVERY = 10
-_AVERAGE_EVERY = 20  # iterations between bounds from the averaged multiplier
+_PROJECTIONS = 10
+"""Projections of the certificate (:func:`seethrough.solvers._tv_certificate.certify`) for
+the averaged multiplier, the one whose bound certifies (measured at 64² random: the last
+multiplier's bound improved on it at 1 of 346 checks).  Measured at tol 1e-4 against none:
+64² random equality certified in 1,040-1,110 iterations against 1,200-1,320 (5 and 20
+projections: within 20 of 10), the ball in 410 against 540, 32² random equality in
+1,320-1,640 against 2,040-2,180."""
 _ETA = 2.0
 """Averaging weight (η + 1)/(k + η) (measured at 64² random: η = 2 certified in 1,210-1,550
 iterations at relaxation 1.6, η = 1 and 4 in 1,250-1,700, the average restarted at powers of
@@ -70,6 +77,36 @@ _RHO = 10.0
 up to 1.3-1.7 times as many iterations).  The isotropic norm is not given this stage: at
 64² random it took 260-480 iterations after the first stage's 100, against 390-740 for the
 first stage alone, but the solves took 0.33-0.53 s against 0.22-0.47 s."""
+
+
+_SPARSE_CHECKS = 0.1
+"""Fraction of the iterations so far, per unit of (gap / tol − 1), between certificates far
+from the tolerance (see :func:`next_certificate`)."""
+_MAX_STRIDE = 0.25  # ... at most this fraction of the iterations so far
+
+
+def next_certificate(it: int, gap: float, tol: float, every: int) -> int:
+    """The iteration at which to compute the next certificate, after one at ``it`` whose
+    certified relative gap was ``gap``.
+
+    Every ``every`` iterations near the tolerance; far from it, after about
+    ``0.1 · it · (gap/tol − 1)`` iterations (a multiple of ``every``), at most
+    ``it / 4``.  The bound that certifies here is the averaged multiplier's,
+    which rises smoothly (the gap falls about like 1/k), so sparser
+    certificates move where a run stops by at most a stride; they were a
+    quarter to a third of the iterations' work at 64² (measured at 64² random
+    rays: 110-122 certificates became 19-30, with the same certifying
+    iteration on all three draws).  The first stage keeps certificates every
+    10 iterations: its bound comes from the last multiplier and jumps about
+    (a 16² random problem that it certified at iteration 3,780 was still at a
+    gap of 1.6e-4 at 5,000 with this schedule).  A gap that is not finite
+    keeps the stride ``every``.
+    """
+    ratio = gap / tol
+    if not math.isfinite(ratio) or ratio <= 1.0:
+        return it + every
+    stride = min(_SPARSE_CHECKS * (ratio - 1.0), _MAX_STRIDE) * it
+    return it + max(every, int(stride) // every * every)
 
 
 def work(A: sp.csr_array) -> float:
@@ -294,6 +331,7 @@ def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
     hist = {k: [] for k in ("iteration", "objective", "primal_residual", "dual_residual",
                             "rho", "gap")}
     converged, breakdown, next_polish, it = best["gap"] <= s.tol, None, 0, 0
+    next_check = 0
     for it in range(1, (0 if converged else max_iter) + 1):
         f = proj.project(w - u, periodic)
         # w ← shrink(relaxed D f + u), u ← its remainder, dw = the change of w: one sweep.
@@ -317,17 +355,19 @@ def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
         hist["dual_residual"].append(r_dual)
         hist["rho"].append(rho)
         gap_now = math.nan
-        if it % _CHECK_EVERY == 0 or it == max_iter:
+        if it % _CHECK_EVERY == 0 and it >= min(next_polish, next_check) or it == max_iter:
             do_polish = it >= next_polish
             if do_polish:
                 # Faces of random rays rarely settle before the bound certifies: try
                 # one at doubling intervals only.
                 next_polish = it + max(_CHECK_EVERY, it)
             s._check(best, v=f, z=rho * u, lam_v=no_lam, w=w, do_polish=do_polish)
-            if it % _AVERAGE_EVERY == 0 and best["gap"] > s.tol:
-                s._check(best, v=f, z=z_avg, lam_v=no_lam, w=w, do_polish=False)
+            if best["gap"] > s.tol:
+                s._check(best, v=f, z=z_avg, lam_v=no_lam, w=w, do_polish=False,
+                         n_project=_PROJECTIONS)
             gap_now = best["gap"]
             converged = best["gap"] <= s.tol
+            next_check = next_certificate(it, best["gap"], s.tol, _CHECK_EVERY)
         hist["gap"].append(gap_now)
         if callback is not None:
             callback(it, f.copy())

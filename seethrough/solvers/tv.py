@@ -267,7 +267,12 @@ def tv(
     (0.4-0.7 s) against 2,730-3,000 (2.0-2.1 s), the ball in 380-540
     (0.5-0.9 s) against 1,110-1,320 (0.8-1.0 s); at 128² the penalty in
     540-640 (7.6-8.6 s) where the first stage ended at max_iter = 3,000
-    (16-18 s).  ``info["stage"]`` is then ``"metric split"``.
+    (16-18 s).  Its certificates come from the averaged multiplier, with
+    projections, at a schedule that thins out far from the tolerance
+    (``_tv_metric_split.next_certificate``): random equality data then
+    certified in 1,040-1,110 iterations instead of 1,200-1,320, the ball in
+    410 instead of 540, and 32² random equality data in 1,320-1,640 instead
+    of 2,040-2,180.  ``info["stage"]`` is then ``"metric split"``.
 
     **Support identification and polishing.**  Every 10 iterations (backing
     off geometrically), the differences that ADMM's shrinkage sets to zero
@@ -296,9 +301,15 @@ def tv(
     relative duality gap, with an absolute floor a billionth of the starting
     point's objective P(x⁰) so that an optimum of 0 (a constant map that fits
     the data) can be certified (the dual objective is maximised in closed form over the
-    part of y that empty / dependent rays leave free).  Certificates are
-    computed every 10 iterations.  Otherwise stop at ``max_iter`` with ``status="max_iter"``
-    and a ``ConvergenceWarning``.
+    part of y that empty / dependent rays leave free).  What is left of the
+    dual equality after the correction (a face's edges cannot always carry
+    it) is charged by weak duality with a residual r, P(f*) ≥ D(y) + rᵀf*,
+    through a bound on the optimum's values that its TV gives (``c·P(x)``
+    per unit of ‖r‖₁, see ``_ADMM._residual_charge``), not through the
+    current point.  Certificates are computed every 10 iterations (in the
+    second stage, more rarely while the gap is far from ``tol``).  Otherwise
+    stop at ``max_iter`` with ``status="max_iter"`` and a
+    ``ConvergenceWarning``.
 
     Examples
     --------
@@ -633,6 +644,7 @@ class _ADMM:
             self._x_ls: np.ndarray | None = None
         self._x_ls = None
         self._pn_b = None
+        self._ray_bound: tuple[np.ndarray, np.ndarray] | None = None
         # Equality: the rows dropped as dependent keep the mismatch the projector accepted
         # as consistent (up to 1e-7 of max|b|), so feasibility allows it (otherwise data
         # inconsistent at 1e-9-1e-7 ran to max_iter with no point ever feasible).
@@ -772,18 +784,14 @@ class _ADMM:
                     objective: float | None = None) -> tuple[float, np.ndarray]:
         """A certified lower bound on the optimum from an approximate dual pair.
 
-        With ``objective`` (of the primal point ``x_u``), the projections of
-        :func:`certify` stop once the bound is within half the tolerance of it.
+        ``x_u`` is a feasible point and ``objective`` its objective (computed
+        when not given); it bounds what the dual residual can cost
+        (:meth:`_residual_charge`), and the projections of :func:`certify` stop
+        once the bound is within half the tolerance of it.
         """
         rep = repairer or self.repairer()
         if rep.fft is not None:
-            # All cells unknown: Gᵀz sums to 0, so Aᵀy must too (the row sums ℓ of A).
-            ell = self.A_eff @ np.ones(self.A_eff.shape[1])
-            if self.nonneg:
-                shift = max(float(ell @ y), 0.0)
-            else:
-                shift = float(ell @ y)
-            y = y - shift * ell / max(float(ell @ ell), 1e-300)
+            y = self._sum_free(y)
         stop_gamma = 1.0
         if objective is not None and self.constraint != "penalty":
             # Equality and ball: the dual value of (z, y)/γ is D(y)/γ, so any γ up to
@@ -796,21 +804,102 @@ class _ADMM:
                        isotropic=self.isotropic, nonneg=self.nonneg, active=None,
                        n_project=n_project, stop_gamma=stop_gamma)
         y_c = cert.y / cert.gamma
-        infeasibility = cert.infeasibility / cert.gamma
-        yy = y_c
+        z_c = cert.z / cert.gamma
+        primal = self.objective(self.embed(x_u)) if objective is None else objective
+        gtz = grad_adjoint(z_c, self.periodic).ravel()[self.keep]
+        candidates = [(z_c, y_c, gtz)]
         if self.constraint != "equality":
             yy = self._complete_null(y_c)
             if yy is not y_c:
                 # The completion lies in null(Aᵀ) only as far as the ridge fit resolves
                 # it: with nearly dependent rays Aᵀ of it is not 0 (measured: 0.057 on an
-                # 8 × 8 penalty problem, which without this charge gave a "bound" above
-                # the optimum), so what it adds to the dual residual is charged.
-                infeasibility += float(np.abs(self.AT_eff @ (yy - y_c)).max(initial=0.0))
-        val = dual_value(yy, self.b_eff, self.constraint, self.eps or 0.0, self.mu or 1.0)
-        # Weak duality with a dual residual res: P >= D - ‖res‖∞ ‖f‖₁.
-        val -= infeasibility * float(np.abs(x_u).sum())
-        self._last_z = cert.z / cert.gamma
-        return val, yy
+                # 8 × 8 penalty problem; 1e-7 per cell at 64², where the charge below would
+                # cost 8e-5 of the objective), so the field is corrected for it as well and
+                # the pair scaled back into the box.  (With every cell unknown its Σ Aᵀy,
+                # 1.6e-6 on a 32² ball, is shifted out first: no field can carry it.)
+                if rep.fft is not None:
+                    yy = self._sum_free(yy)
+                delta, _ = rep.correction(self.AT_eff @ yy - gtz)
+                z2 = z_c + delta
+                mag = np.hypot(z2[0], z2[1]) if self.isotropic else np.abs(z2)
+                g2 = max(1.0, float(mag.max(initial=0.0)))
+                z2, yy = z2 / g2, yy / g2
+                candidates.insert(0, (z2, yy, grad_adjoint(z2, self.periodic).ravel()[self.keep]))
+        best_val, best_y, best_z = -math.inf, y_c, z_c
+        for zz, cand, gz in candidates:
+            val = dual_value(cand, self.b_eff, self.constraint, self.eps or 0.0,
+                             self.mu or 1.0)
+            val -= self._residual_charge(gz - self.AT_eff @ cand, gz, primal)
+            if val > best_val:
+                best_val, best_y, best_z = val, cand, zz
+        self._last_z = best_z
+        return best_val, best_y
+
+    def _sum_free(self, y: np.ndarray) -> np.ndarray:
+        """y shifted along the row sums ℓ = A 1 so that Σ Aᵀy = ℓᵀy = 0 (with ``nonneg``
+        only a positive sum is removed): with every cell unknown Σ Gᵀz = 0, so a dual
+        pair needs it."""
+        ell = self.A_eff @ np.ones(self.A_eff.shape[1])
+        shift = float(ell @ y)
+        if self.nonneg:
+            shift = max(shift, 0.0)
+        return y - shift * ell / max(float(ell @ ell), 1e-300)
+
+    def _residual_charge(self, res: np.ndarray, gtz: np.ndarray, primal: float) -> float:
+        """What the residual ``res = Gᵀz − Aᵀy`` of a dual pair can cost its bound.
+
+        Weak duality with a residual: ``P(f*) ≥ D(y) + resᵀf*`` for every
+        optimum f*, so the bound is ``D(y) − max |resᵀf*|`` over the optima —
+        which the current point does not bound (``‖res‖∞ ‖x‖₁``, used before,
+        let an infeasible face dual "certify" a point 0.3 % above the optimum).
+        The optima's values are bounded by their TV instead: along a path of
+        the grid ``|f*_k − f*_j| ≤ c·TV(f*) ≤ c·P(x)`` for any feasible x with
+        objective ``primal`` (c = 1 for the ℓ1 norm; √2 for the ℓ2 norm, since
+        a path may use both differences of a cell).  So
+
+        * with a zero cell, ``|f*_k| ≤ c·P(x)`` and the charge is
+          ``c·P(x)·‖res‖₁`` (with ``nonneg``, only the negative part of res
+          counts: the rest is the bound's multiplier);
+        * with every cell unknown, res sums to 0 up to rounding (y is shifted so
+          that Σ Aᵀy = 0 = Σ Gᵀz), ``resᵀf* = resᵀ(f* − f*_j 1)`` and the same
+          charge holds; a sum above rounding gives no bound (``inf``);
+        * with ``nonneg`` and every cell unknown, ``max f* ≤ min f* + c·P(x)``
+          and ``min f* ≤ (b_i + s)/ℓ_i`` for a ray with non-negative entries
+          (row sum ℓ_i, ``s`` = 0, eps, or √(2 P(x)/μ) for the penalty).
+        """
+        bad = np.maximum(-res, 0.0) if self.nonneg else np.abs(res)
+        l1 = float(bad.sum())
+        if l1 == 0.0:
+            return 0.0
+        spread = (math.sqrt(2.0) if self.isotropic else 1.0) * max(primal, 0.0)
+        if self.keep.size < self.n:
+            return spread * l1
+        if not self.nonneg:
+            total = abs(float(res.sum()))
+            scale = float(np.abs(gtz).sum()) + float(np.abs(gtz - res).sum())
+            return spread * (l1 + total) if total <= 1e-12 * scale else math.inf
+        return (spread + self._least_value_bound(primal)) * l1
+
+    def _least_value_bound(self, primal: float) -> float:
+        """An upper bound on min f* from the data (see :meth:`_residual_charge`)."""
+        if self._ray_bound is None:
+            A = sp.csr_array(self.A_eff)
+            ell = A @ np.ones(A.shape[1])
+            neg = np.zeros(A.shape[0], dtype=bool)
+            rows_neg = np.repeat(np.arange(A.shape[0]), np.diff(A.indptr))[A.data < 0]
+            neg[rows_neg] = True
+            usable = (~neg) & (ell > 0)
+            self._ray_bound = (self.b_eff[usable], ell[usable])
+        b_i, ell_i = self._ray_bound
+        if b_i.size == 0:
+            return math.inf
+        if self.constraint == "equality":
+            slack = 0.0
+        elif self.constraint == "ball":
+            slack = self.eps
+        else:
+            slack = math.sqrt(2.0 * max(primal, 0.0) / self.mu)
+        return max(float(np.min((b_i + slack) / ell_i)), 0.0)
 
     def _complete_null(self, y: np.ndarray) -> np.ndarray:
         """Best dual-objective component of y in null(Aᵀ) (free: Aᵀy is unchanged).
@@ -1035,10 +1124,10 @@ class _ADMM:
             rhs += sigma * (p - up)
         return rhs
 
-    def _check(self, best, *, v, z, lam_v, w, do_polish) -> bool:
+    def _check(self, best, *, v, z, lam_v, w, do_polish, n_project=0) -> bool:
         """The polished face, then (unless the face certifies) the certificate at the ADMM
-        iterate; whether a face's dual was computed (a polished point better than the
-        best one held)."""
+        iterate (with up to ``n_project`` projections of :func:`certify`); whether a face's
+        dual was computed (a polished point better than the best one held)."""
         x = self.primal_candidate(v)
         x_u = x.ravel()[self.keep]
         obj = self.objective(x) if self.feasible(x) else math.inf
@@ -1056,7 +1145,7 @@ class _ADMM:
                     return True
         if math.isfinite(obj):
             for y in self.multipliers_from_field(z, lam_v):
-                lb, yy = self.lower_bound(z, y, x_u)
+                lb, yy = self.lower_bound(z, y, x_u, n_project=n_project, objective=obj)
                 self._update_best(best, x, obj, lb, yy, polished=False, z=self._last_z)
         return tried
 
