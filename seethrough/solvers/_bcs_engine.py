@@ -176,6 +176,7 @@ class PosteriorEngine:
         self._buffers: dict[str, np.ndarray] = {}
         # Rays the last factorisation dropped (see _factor).
         self._last_dropped = np.zeros(0, dtype=np.int64)
+        self._carried = False
 
     # ------------------------------------------------------------------ dispatch
     def posterior(self, sigma: np.ndarray, sigma0: float) -> Posterior:
@@ -191,6 +192,15 @@ class PosteriorEngine:
         if form == "cell":
             return self._cell_space(sigma, active, float(sigma0))
         return self._measurement_space(sigma, float(sigma0))
+
+    def started_from_dropped(self) -> bool:
+        """Whether the last factorisation started from the rays the one before dropped
+        (then its kept set and pivot order may differ from a new engine's)."""
+        return self._carried
+
+    def forget_dropped(self) -> None:
+        """Let the next factorisation start afresh, as a new engine's does."""
+        self._last_dropped = np.zeros(0, dtype=np.int64)
 
     def floored_rays(self, post: Posterior, sigma: np.ndarray) -> int:
         """Rays the pivot floor left out of a measurement-space posterior, repeats aside.
@@ -260,6 +270,7 @@ class PosteriorEngine:
           ≤ τ: the rays reached are kept.
         """
         m = K.shape[0]
+        self._carried = self._last_dropped.size > 0
         diag = K.diagonal() + sigma0**2
         tau = PIVOT_FLOOR * float(np.max(diag))
         if tau <= 0:  # C == 0: no ray sees any active cell

@@ -79,6 +79,10 @@ PRUNE = 1e-7
 A cell below the threshold adds less than PRUNE² ≈ 1e-14 (relative) to C = σ₀²I + ARAᵀ,
 i.e. below the pivot floor, so pruning it changes nothing that double precision resolves."""
 
+FLOORED_RTOL = 1e-10
+"""``bcs`` with σ₀ = 0 warns when the rays the pivot floor leaves out are missed by more
+than this fraction of ‖y‖ (rounding leaves ~1e-12 on consistent data; seen on a 5 × 5
+run whose σ_k spanned 7 decades: 2e-8, with α̂ 1-2 % of max |α̂| from the exact MAP)."""
 INCONSISTENT_RTOL = 1e-6
 """``posterior`` with σ₀ = 0 warns when ‖y − Φα̂‖ exceeds this fraction of ‖y‖ (rounding
 leaves ~1e-12 on consistent data whose dependent rays the pivot floor drops)."""
@@ -302,7 +306,11 @@ def bcs(
       the set is found by complete pivoting, or taken over from the previous
       EM iteration when it still satisfies both conditions — with σ₀ = 0
       this is the noiseless limit α̂ = RΦᵀ(ΦRΦᵀ)⁺y of consistent data,
-      computed in a stable way;
+      computed in a stable way.  The returned posterior is computed afresh
+      (without the previous iteration's set) whenever the last one started
+      from it, so that ``posterior`` at the returned (σ₀, σ) gives x again;
+    * σ₀ from 0: an Eq. 15 update whose σ₀² is below the pivot floor
+      (rounding of two exact zeros, see below) keeps σ₀ = 0;
     * rays that meet no unknown, active cell (e.g. clipped past a corner of
       the grid) are left out of C; they still count in the σ₀ update
       (residual y_i, no variance);
@@ -314,7 +322,9 @@ def bcs(
       ``status="error"`` and the last finite posterior.
 
     Warnings (``RuntimeWarning``) at the end of a run whose result is not what
-    its hyper-parameters suggest: σ₀ > 0 with σ₀² below the pivot floor and
+    its hyper-parameters suggest: σ₀ = 0 and rays left out by the pivot floor
+    that the posterior misses by more than ``FLOORED_RTOL`` · ‖y‖; σ₀ > 0
+    with σ₀² below the pivot floor and
     rays left out that are not exact repeats (``info["floored_rays"]``: x is
     the posterior given the kept rays, the σ₀ → 0 limit on the others, not
     the posterior at σ₀, which ``formulations.bcs_map`` computes); σ_k that
@@ -326,7 +336,9 @@ def bcs(
     then interpolates the data: on the kept rays y − Φα̂ = σ₀²C⁻¹y = 0 and
     tr(ΦΣ̂Φᵀ) = σ₀²(m − σ₀² tr C⁻¹) = 0, both exactly, so Eq. 15 gives
     σ₀ = 0 again (and the fast rule 0/0, kept at 0): σ₀ stays 0 as long as C
-    has full rank.  If rays are dropped by the floor, their residual and
+    has full rank (in floating point the two terms are rounding, 1e-36-1e-20,
+    which the guard above keeps from making σ₀ a noise level of 1e-18-1e-10).
+    If rays are dropped by the floor, their residual and
     conditional variance (rounding-level for consistent data, real for
     contradictory data such as a repeated ray with two values) make σ₀ ≥ 0
     small, and the next iterations are the noisy model with that σ₀.
@@ -434,6 +446,11 @@ def bcs(
         # of C = σ₀²I + K (below it the posterior does not see σ₀).  Without this a run
         # whose cells were all pruned stopped at σ₀ ≈ 4e-9 with σ₀'s next value 0.36.
         floor0 = PIVOT_FLOOR * max(engine._max_prior_diag(sigma), s0**2)
+        if s0 == 0 and s0_new**2 <= floor0:
+            # From σ₀ = 0 with every ray kept both terms of Eq. 15 are 0 but for rounding
+            # (seen: σ₀ = 9e-18-8e-11, which made the objective's ‖y − Φα̂‖²/2σ₀² 1e18);
+            # a σ₀² below the pivot floor is not seen by the posterior: σ₀ stays 0.
+            s0_new = 0.0
         if max(s0, s0_new) ** 2 > floor0:
             change = max(change, math.inf if min(s0, s0_new) == 0 else
                          abs(math.log(s0_new / s0)))
@@ -448,6 +465,17 @@ def bcs(
             status = OPTIMAL
             break
 
+    if post is not None and status != ERROR and engine.started_from_dropped():
+        # The factor of an EM iteration starts from the rays the last one dropped (a
+        # speed-up); near the pivot floor the kept set and the pivot order, and with them
+        # a posterior that rounding dominates, can then differ from a new engine's (seen
+        # at a σ that had run away: max |α̂| 8.5e3 against 0.61, both with 17 rays kept).
+        # The returned posterior is made afresh: the function of (σ₀, σ) that
+        # posterior() computes.
+        engine.forget_dropped()
+        fresh = engine.posterior(used_sigma, used_s0)
+        if _check_finite(fresh):
+            post = fresh
     name = f"seethrough.bcs/{update}"
     info: dict[str, Any] = {
         "sigma0_next": s0, "sigma_next": _embed(sigma, g, unknown),
@@ -484,6 +512,14 @@ def bcs(
     if live == 0 and np.any(engine.y != 0):
         warnings.warn(f"{name}: no ray meets a cell with σ_k > 0 (every such cell pruned or "
                       f"fixed): α̂ = 0 and σ₀ = {used_s0:.3g} takes all of the data",
+                      RuntimeWarning, stacklevel=3)
+    elif used_s0 == 0 and floored > 0 and (math.sqrt(max(post.resid2, 0.0)) > FLOORED_RTOL
+                                           * float(np.linalg.norm(engine.y))):
+        warnings.warn(f"{name}: σ₀ = 0 and {floored} of {live} rays are below the pivot floor "
+                      "of C = ΦRΦᵀ (see PIVOT_FLOOR): x and variance are the posterior given "
+                      "the others, which miss them by ‖y − Φα̂‖/‖y‖ = "
+                      f"{math.sqrt(post.resid2) / float(np.linalg.norm(engine.y)):.2g}, not the "
+                      "noiseless posterior on all rays (formulations.bcs_map computes that)",
                       RuntimeWarning, stacklevel=3)
     elif used_s0 > 0 and floored > 0:
         warnings.warn(f"{name}: σ₀² = {used_s0**2:.3g} is below the pivot floor of C = σ₀²I + "
