@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import scipy.sparse as sp
+from scipy.optimize import lsq_linear
 
 from seethrough._validation import (
     check_array,
@@ -728,15 +729,31 @@ class _ADMM:
                 # Pull toward the least-squares point x_ls (residual r_ls <= eps when
                 # the ball is feasible): the residual is convex along the segment.
                 if self._x_ls is None:
-                    self._x_ls = self.fit.least_norm(self.b)
-                    if self.nonneg:
-                        self._x_ls = np.maximum(self._x_ls, 0.0)
+                    self._x_ls = self._ball_anchor()
                 r_ls = self.data_residual(self._x_ls)
                 if r_ls < self.eps:
                     lam = (r - self.eps) / (r - r_ls)
                     lam = min(1.0, lam * (1 + 1e-9) + 1e-15)
                     x_u = (1 - lam) * x_u + lam * self._x_ls
         return self.embed(x_u)
+
+    def _ball_anchor(self) -> np.ndarray:
+        """A point with the least residual ‖A x − b‖ (x ≥ 0 with ``nonneg``), towards which
+        ball candidates are pulled: the least-norm fit, or with ``nonneg`` the fit clipped
+        at 0 if that stays in the ball, else the non-negative least-squares point
+        (``scipy.optimize.lsq_linear``), inside the ball whenever any point is (the
+        clipped fit alone left a feasible 5 × 5 ball problem without a feasible point
+        after 20,000 iterations)."""
+        x_ls = self.fit.least_norm(self.b)
+        if not self.nonneg:
+            return x_ls
+        clipped = np.maximum(x_ls, 0.0)
+        if self.data_residual(clipped) < self.eps:
+            return clipped
+        fit = lsq_linear(self.A_u, self.b, bounds=(0.0, np.inf), tol=1e-12,
+                         lsmr_tol="auto", max_iter=2000)
+        x_nn = np.maximum(fit.x, 0.0)
+        return x_nn if self.data_residual(x_nn) < self.data_residual(clipped) else clipped
 
     def _support_point(self, v_u: np.ndarray, x_u: np.ndarray, tol_r: float) -> np.ndarray:
         """A point of {A x = b, x ≥ 0} on the support of ``x_u``, or ``x_u`` if none is found.
