@@ -831,12 +831,14 @@ class _ADMM:
                 # The completion lies in null(Aᵀ) only as far as the ridge fit resolves
                 # it: with nearly dependent rays Aᵀ of it is not 0 (measured: 0.057 on an
                 # 8 × 8 penalty problem; 1e-7 per cell at 64², where the charge below would
-                # cost 8e-5 of the objective), so the field is corrected for it as well and
-                # the pair scaled back into the box.  (With every cell unknown its Σ Aᵀy,
-                # 1.6e-6 on a 32² ball, is shifted out first: no field can carry it.)
+                # cost 8e-5 of the objective), so the field is corrected for what it changes
+                # (leaving the certified residual, with nonneg the bound's multiplier λ ≥ 0,
+                # as it was) and the pair scaled back into the box.  (With every cell
+                # unknown its Σ Aᵀy, 1.6e-6 on a 32² ball, is shifted out first: no field
+                # can carry it.)
                 if rep.fft is not None:
                     yy = self._sum_free(yy)
-                delta, _ = rep.correction(self.AT_eff @ yy - gtz)
+                delta, _ = rep.correction(self.AT_eff @ (yy - y_c))
                 z2 = z_c + delta
                 mag = np.hypot(z2[0], z2[1]) if self.isotropic else np.abs(z2)
                 g2 = max(1.0, float(mag.max(initial=0.0)))
