@@ -645,7 +645,7 @@ class _ADMM:
             self._x_ls: np.ndarray | None = None
         self._x_ls = None
         self._pn_b = None
-        self._ray_bound: tuple[np.ndarray, np.ndarray] | None = None
+        self._ray_bound: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         # Equality: the rows dropped as dependent keep the mismatch the projector accepted
         # as consistent (up to 1e-7 of max|b|), so feasibility allows it (otherwise data
         # inconsistent at 1e-9-1e-7 ran to max_iter with no point ever feasible).
@@ -871,45 +871,48 @@ class _ADMM:
         optimum f*, so the bound is ``D(y) − max |resᵀf*|`` over the optima —
         which the current point does not bound (``‖res‖∞ ‖x‖₁``, used before,
         let an infeasible face dual "certify" a point 0.3 % above the optimum).
-        The optima's values are bounded by their TV instead: along a path of
-        the grid ``|f*_k − f*_j| ≤ c·TV(f*) ≤ c·P(x)`` for any feasible x with
-        objective ``primal`` (c = 1 for the ℓ1 norm; √2 for the ℓ2 norm, since
-        a path may use both differences of a cell).  So
+        The optima's values are bounded instead, for any feasible x with
+        objective ``primal``:
 
-        * with a zero cell, ``|f*_k| ≤ c·P(x)`` and the charge is
-          ``c·P(x)·‖res‖₁`` (with ``nonneg``, only the negative part of res
-          counts: the rest is the bound's multiplier);
-        * with every cell unknown, res sums to 0 up to rounding (y is shifted so
-          that Σ Aᵀy = 0 = Σ Gᵀz), ``resᵀf* = resᵀ(f* − f*_j 1)`` and the same
-          charge holds; a sum above rounding gives no bound (``inf``);
-        * with ``nonneg`` and every cell unknown, ``max f* ≤ min f* + c·P(x)``
-          and ``min f* ≤ (b_i + s)/ℓ_i`` for a ray with non-negative entries
-          (row sum ℓ_i, ``s`` = 0, eps, or √(2 P(x)/μ) for the penalty).
+        * along a path of the grid ``|f*_k − f*_j| ≤ c·TV(f*) ≤ c·P(x)`` (c = 1
+          for the ℓ1 norm; √2 for the ℓ2 norm, since a path may use both
+          differences of a cell), so with a zero cell ``|f*_k| ≤ c·P(x)``;
+        * through any ray i with row sum ℓ_i ≠ 0, ``a_iᵀf* = f*_j ℓ_i +
+          a_iᵀ(f* − f*_j 1)`` and ``|a_iᵀf*| ≤ |b_i| + s`` (s = 0, eps, or
+          √(2 P(x)/μ) for the penalty) give ``|f*_j| ≤ (|b_i| + s + ‖a_i‖₁
+          c·P(x)) / |ℓ_i|`` for every j;
+
+        and the charge is that bound times ‖res‖₁ (with ``nonneg`` only the
+        negative part of res counts: the rest is the bound's multiplier).  With
+        every cell unknown and res summing to 0 up to rounding (y is shifted so
+        that Σ Aᵀy = 0 = Σ Gᵀz), ``resᵀf* = resᵀ(f* − f*_j 1)`` gives the
+        smaller ``c·P(x)·‖res‖₁`` as well.
         """
         bad = np.maximum(-res, 0.0) if self.nonneg else np.abs(res)
         l1 = float(bad.sum())
         if l1 == 0.0:
             return 0.0
         spread = (math.sqrt(2.0) if self.isotropic else 1.0) * max(primal, 0.0)
+        value = self._value_bound(spread, primal)
         if self.keep.size < self.n:
-            return spread * l1
-        if not self.nonneg:
+            value = min(value, spread)
+        charge = value * l1
+        if self.keep.size == self.n and not self.nonneg:
             total = abs(float(res.sum()))
             scale = float(np.abs(gtz).sum()) + float(np.abs(gtz - res).sum())
-            return spread * (l1 + total) if total <= 1e-12 * scale else math.inf
-        return (spread + self._least_value_bound(primal)) * l1
+            if total <= 1e-12 * scale:
+                charge = min(charge, spread * (l1 + total))
+        return charge
 
-    def _least_value_bound(self, primal: float) -> float:
-        """An upper bound on min f* from the data (see :meth:`_residual_charge`)."""
+    def _value_bound(self, spread: float, primal: float) -> float:
+        """A bound on every |f*_j| through the rays (see :meth:`_residual_charge`)."""
         if self._ray_bound is None:
             A = sp.csr_array(self.A_eff)
             ell = A @ np.ones(A.shape[1])
-            neg = np.zeros(A.shape[0], dtype=bool)
-            rows_neg = np.repeat(np.arange(A.shape[0]), np.diff(A.indptr))[A.data < 0]
-            neg[rows_neg] = True
-            usable = (~neg) & (ell > 0)
-            self._ray_bound = (self.b_eff[usable], ell[usable])
-        b_i, ell_i = self._ray_bound
+            a1 = abs(A) @ np.ones(A.shape[1])
+            use = ell != 0
+            self._ray_bound = (np.abs(self.b_eff[use]), np.abs(ell[use]), a1[use])
+        b_i, ell_i, a1_i = self._ray_bound
         if b_i.size == 0:
             return math.inf
         if self.constraint == "equality":
@@ -918,7 +921,7 @@ class _ADMM:
             slack = self.eps
         else:
             slack = math.sqrt(2.0 * max(primal, 0.0) / self.mu)
-        return max(float(np.min((b_i + slack) / ell_i)), 0.0)
+        return float(np.min((b_i + slack + a1_i * spread) / ell_i))
 
     def _complete_null(self, y: np.ndarray) -> np.ndarray:
         """Best dual-objective component of y in null(Aᵀ) (free: Aᵀy is unchanged).
