@@ -79,10 +79,11 @@ PRUNE = 1e-7
 A cell below the threshold adds less than PRUNE² ≈ 1e-14 (relative) to C = σ₀²I + ARAᵀ,
 i.e. below the pivot floor, so pruning it changes nothing that double precision resolves."""
 
-FLOORED_RTOL = 1e-10
+FLOORED_RTOL = 1e-9
 """``bcs`` with σ₀ = 0 warns when the rays the pivot floor leaves out are missed by more
-than this fraction of ‖y‖ (rounding leaves ~1e-12 on consistent data; seen on a 5 × 5
-run whose σ_k spanned 7 decades: 2e-8, with α̂ 1-2 % of max |α̂| from the exact MAP)."""
+than this fraction of ‖y‖ (rounding leaves 1e-12-2e-10 on consistent data, the latter in
+the adaptive planning runs of the tests; seen on a 5 × 5 run whose σ_k spanned 7 decades:
+1.2e-7, with α̂ 1-2 % of max |α̂| from the exact MAP)."""
 INCONSISTENT_RTOL = 1e-6
 """``posterior`` with σ₀ = 0 warns when ‖y − Φα̂‖ exceeds this fraction of ‖y‖ (rounding
 leaves ~1e-12 on consistent data whose dependent rays the pivot floor drops)."""
