@@ -549,9 +549,8 @@ def test_runaway_sigmas_are_reported(monkeypatch):
     assert bad.info["amplification"] > 1e3
 
 
-def test_floored_rays_at_a_positive_sigma0_are_reported():
-    """σ₀ > 0 below the pivot floor: the rays it leaves out make x the posterior given the
-    others, which is said (and counted), not passed off as the posterior at σ₀."""
+def _floored_instance():
+    """8 × 8, 30 % random rays, a 3 × 3 block: some rays fall below the pivot floor."""
     from seethrough.rays import ray_matrix
     from seethrough.sampling import sample
 
@@ -559,7 +558,13 @@ def test_floored_rays_at_a_positive_sigma0_are_reported():
     truth = np.zeros((8, 8))
     truth[2:5, 3:6] = 1.0
     tx, rx = sample(g, "random", rate=30, seed=2)
-    A = ray_matrix(g, tx, rx)
+    return g, ray_matrix(g, tx, rx), truth
+
+
+def test_floored_rays_at_a_positive_sigma0_are_reported():
+    """σ₀ > 0 below the pivot floor: the rays it leaves out make x the posterior given the
+    others, which is said (and counted), not passed off as the posterior at σ₀."""
+    g, A, truth = _floored_instance()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         with pytest.warns(RuntimeWarning, match="σ₀² = .* is below the pivot floor"):
@@ -572,14 +577,7 @@ def test_sigma0_from_zero_stays_zero_and_x_is_the_posterior_at_the_returned_sigm
     objective ‖y − Φα̂‖²/2σ₀² with it): σ₀ stays 0.  The rays the floor leaves out are
     said, and ``posterior`` at the returned (σ₀, σ) gives x and the variance again
     (the EM's factor starts from the previous iteration's kept set, a new one does not)."""
-    from seethrough.rays import ray_matrix
-    from seethrough.sampling import sample
-
-    g = Grid((8, 8), resolution=0.5)
-    truth = np.zeros((8, 8))
-    truth[2:5, 3:6] = 1.0
-    tx, rx = sample(g, "random", rate=30, seed=2)
-    A = ray_matrix(g, tx, rx)
+    g, A, truth = _floored_instance()
     y = A @ truth.ravel()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)

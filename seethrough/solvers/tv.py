@@ -646,6 +646,7 @@ class _ADMM:
         self._x_ls = None
         self._pn_b = None
         self._ray_bound: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._ell: np.ndarray | None = None  # row sums A 1 of the kept rays
         # Equality: the rows dropped as dependent keep the mismatch the projector accepted
         # as consistent (up to 1e-7 of max|b|), so feasibility allows it (otherwise data
         # inconsistent at 1e-9-1e-7 ran to max_iter with no point ever feasible).
@@ -858,7 +859,9 @@ class _ADMM:
         """y shifted along the row sums ℓ = A 1 so that Σ Aᵀy = ℓᵀy = 0 (with ``nonneg``
         only a positive sum is removed): with every cell unknown Σ Gᵀz = 0, so a dual
         pair needs it."""
-        ell = self.A_eff @ np.ones(self.A_eff.shape[1])
+        if self._ell is None:
+            self._ell = self.A_eff @ np.ones(self.A_eff.shape[1])
+        ell = self._ell
         shift = float(ell @ y)
         if self.nonneg:
             shift = max(shift, 0.0)
