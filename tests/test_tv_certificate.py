@@ -197,3 +197,42 @@ def test_empty_rays_do_not_certify_a_point_above_the_optimum() -> None:
     assert out.status == "optimal"
     assert out.info["lower_bound"] <= ref.objective * (1 + 1e-8)
     assert abs(out.objective - ref.objective) <= 1e-5 * ref.objective
+
+
+def _masked_noisy_instance(seed: int, constraint: str):
+    """A 6 × 6 map with a quarter of its cells known to be 0 (as laser-known free cells
+    are in the integrated method) and noisy random rays."""
+    rng = np.random.default_rng(seed)
+    grid = Grid((6, 6))
+    tx, rx = sample(grid, "random", rate=float(rng.uniform(20, 120)), seed=seed)
+    A = ray_matrix(grid, tx, rx).tocsr()
+    alpha = builtin_map("fig13", grid.shape).astype(float)
+    zero = rng.random(grid.shape) < 0.25
+    b = A @ alpha.ravel() + 0.05 * rng.standard_normal(A.shape[0])
+    kw = dict(norm=["anisotropic", "isotropic"][seed % 2], constraint=constraint,
+              boundary=["periodic", "neumann"][(seed // 2) % 2], zero=zero, nonneg=False)
+    if constraint == "penalty":
+        kw["mu"] = float(10 ** rng.uniform(-1, 1))
+    else:
+        kw["eps"] = 0.1 * float(np.linalg.norm(b))
+    return grid, A, b, kw
+
+
+@pytest.mark.parametrize(("constraint", "seed"),
+                         [("penalty", 3), ("penalty", 25), ("penalty", 37), ("ball", 5)])
+def test_noisy_problems_with_zero_cells_certify_through_the_points_multiplier(constraint,
+                                                                              seed) -> None:
+    """With zero cells the multiplier fitted to ADMM's field left certified gaps of
+    0.15-0.5 (penalty) and 4e-6 (ball) after 2,000 iterations, at objectives already right
+    to 1e-8; the point's multiplier (μ(b − A f), or λ(b − A f) for the ball) certifies
+    them at tol = 1e-6, below cvxpy's optimum."""
+    from seethrough.solvers import tv
+
+    grid, A, b, kw = _masked_noisy_instance(seed, constraint)
+    out = tv(A, b, grid, tol=1e-6, max_iter=2000, **kw)
+    ref = formulations.tv(A, b, grid, **kw)
+    assert ref.status == "optimal"
+    assert out.status == "optimal"
+    assert out.info["gap"] <= 1e-6
+    assert out.info["lower_bound"] <= ref.objective + 1e-8 * abs(ref.objective)
+    assert abs(out.objective - ref.objective) <= 2e-6 * abs(ref.objective)

@@ -85,6 +85,10 @@ bound; see :func:`_two_stages`).  Coordinated equality data certify within 10-20
 _SETTLED_GAP = 0.05  # nonneg: the relaxation is near its optimum ...
 _BINDING = 1e-2  # ... and f >= 0 binds: stop it and go on with the bound
 _SUPPORT_MAX_ENTRIES = 5e7  # dense A_F of the support point: at most 400 MB
+_POINT_EVERY = 4
+"""Ball / penalty: checks between tries of the point's multiplier while the field's is the
+better one (each try is a repair, 2-4 ms at 64²; at every check they cost 5-30 % of the
+solve on the noisy benchmark's cases, where it never won)."""
 
 
 def _validate(A, b, grid, norm, constraint, eps, mu, boundary, zero, nonneg, x0, tol, max_iter,
@@ -652,6 +656,10 @@ class _ADMM:
         # inconsistent at 1e-9-1e-7 ran to max_iter with no point ever feasible).
         self._eq_slack = self.proj.accepted_residual if self.constraint == "equality" else 0.0
         self._n_candidates = 0  # stalled nonneg candidates seen, for the support back-off
+        # The point's multiplier (multiplier_from_point) is tried at every check while it
+        # beats the field's, else every _POINT_EVERY checks.
+        self._point_won = False
+        self._since_point = _POINT_EVERY - 1
         self._next_support = 0
         # The equality projector holds Aᵀ of its kept rows already.
         self.AT_eff = self.proj.AT if self.constraint == "equality" else sp.csr_array(self.A_eff.T)
@@ -796,6 +804,29 @@ class _ADMM:
         if self.nonneg:
             out.append(self.fit.multiplier(-lam_v.ravel()[self.keep]))
         return out
+
+    def multiplier_from_point(self, x_u: np.ndarray, z: np.ndarray) -> np.ndarray | None:
+        """The data multiplier that the optimality conditions give at the point ``x_u``.
+
+        Penalty: ``y = μ (b − A x)``, the optimum's multiplier when x is optimal.  Ball:
+        ``y = λ (b − A x)`` with λ ≥ 0 fitted by least squares to ``Aᵀy ≈ Gᵀz`` (the
+        multiplier of an active ball is along its residual).  None for the equality
+        constraint and where no such λ > 0 exists.  On a point near the optimum it is
+        near the optimal multiplier even when the field's fit is not (measured on 6 × 6
+        penalty problems with zero cells: objectives right to 1e-9 whose field bounds
+        left gaps of 0.06-3 after 5,000 iterations certified at 160-550).
+        """
+        r = self.b_eff - self.A_eff @ x_u
+        if self.constraint == "penalty":
+            return self.mu * r
+        if self.constraint != "ball":
+            return None
+        atr = self.AT_eff @ r
+        den = float(atr @ atr)
+        if not den > 0:
+            return None
+        lam = float(atr @ grad_adjoint(z, self.periodic).ravel()[self.keep]) / den
+        return lam * r if lam > 0 else None
 
     def lower_bound(self, z: np.ndarray, y: np.ndarray, x_u: np.ndarray,
                     repairer: Repairer | None = None, n_project: int = 0,
@@ -1169,9 +1200,19 @@ class _ADMM:
                 if pol["gap"] <= self.tol:
                     return True
         if math.isfinite(obj):
+            field_lb = -math.inf
             for y in self.multipliers_from_field(z, lam_v):
                 lb, yy = self.lower_bound(z, y, x_u, n_project=n_project, objective=obj)
+                field_lb = max(field_lb, lb)
                 self._update_best(best, x, obj, lb, yy, polished=False, z=self._last_z)
+            self._since_point += 1
+            if self._point_won or self._since_point >= _POINT_EVERY:
+                y = self.multiplier_from_point(x_u, z)
+                if y is not None:
+                    self._since_point = 0
+                    lb, yy = self.lower_bound(z, y, x_u, n_project=n_project, objective=obj)
+                    self._point_won = lb > field_lb
+                    self._update_best(best, x, obj, lb, yy, polished=False, z=self._last_z)
         return tried
 
     def _y_original(self, y: np.ndarray) -> np.ndarray:
