@@ -87,8 +87,9 @@ _BINDING = 1e-2  # ... and f >= 0 binds: stop it and go on with the bound
 _SUPPORT_MAX_ENTRIES = 5e7  # dense A_F of the support point: at most 400 MB
 _POINT_EVERY = 4
 """Ball / penalty: checks between tries of the point's multiplier while the field's is the
-better one (each try is a repair, 2-4 ms at 64²; at every check they cost 5-30 % of the
-solve on the noisy benchmark's cases, where it never won)."""
+better one.  Each try is a repair (3-5 ms at 64², 16 ms at 128²): on the noisy benchmark's
+cases, where it never wins, the tries cost 4-5 % of the solve (at every check, 5-30 %);
+every 8 checks cost a randomized set of 200 small ball problems 5 % more iterations."""
 
 
 def _validate(A, b, grid, norm, constraint, eps, mu, boundary, zero, nonneg, x0, tol, max_iter,
