@@ -810,3 +810,33 @@ def test_a_non_negative_ball_whose_clipped_fit_is_outside_still_returns_a_feasib
     assert out.info["lower_bound"] <= ref.objective * (1 + 1e-7)
     assert out.objective >= ref.objective * (1 - 1e-7)
     assert out.objective <= ref.objective * 1.25  # 18 % at 600 iterations, 1.8 % at 5,000
+
+
+def test_nonneg_fit_reaches_the_nonnegative_least_squares_minimum() -> None:
+    """The projected gradients behind a non-negative ball's anchor: with no target they
+    reach Lawson-Hanson's minimum (scipy.optimize.nnls) of ½‖A x − b‖² over x ≥ 0, and
+    with one they stop at a non-negative point within it."""
+    import importlib
+
+    from scipy.optimize import nnls
+
+    from seethrough.rays import ray_matrix
+    from seethrough.sampling import sample
+
+    tv_module = importlib.import_module("seethrough.solvers.tv")
+    grid = Grid((12, 12))
+    tx, rx = sample(grid, "random", rate=15.0, seed=4)
+    A = ray_matrix(grid, tx, rx).tocsr()
+    # Data that need negative values: the least-norm fit clipped at 0 is far off.
+    b = A @ np.random.default_rng(2).standard_normal(grid.n)
+    x_nn, r_nn = nnls(A.toarray(), b, maxiter=50 * grid.n)
+    start = np.maximum(np.linalg.lstsq(A.toarray(), b, rcond=None)[0], 0.0)
+    r_start = float(np.linalg.norm(A @ start - b))
+    assert r_start > 1.1 * r_nn
+    x = tv_module._nonneg_fit(A, b, start, target=0.0, max_iter=20000)
+    assert x.min() >= 0.0
+    assert float(np.linalg.norm(A @ x - b)) <= r_nn * (1 + 1e-6)
+    target = 0.5 * (r_start + r_nn)
+    x_t = tv_module._nonneg_fit(A, b, start, target=target)
+    assert x_t.min() >= 0.0
+    assert float(np.linalg.norm(A @ x_t - b)) <= target

@@ -85,6 +85,7 @@ bound; see :func:`_two_stages`).  Coordinated equality data certify within 10-20
 _SETTLED_GAP = 0.05  # nonneg: the relaxation is near its optimum ...
 _BINDING = 1e-2  # ... and f >= 0 binds: stop it and go on with the bound
 _SUPPORT_MAX_ENTRIES = 5e7  # dense A_F of the support point: at most 400 MB
+_ANCHOR_ITERS = 2000  # projected-gradient steps of a non-negative ball's anchor
 _POINT_EVERY = 4
 """Ball / penalty: checks between tries of the point's multiplier while the field's is the
 better one.  Each try is a repair (3-5 ms at 64², 16 ms at 128²): on the noisy benchmark's
@@ -610,6 +611,44 @@ def _nonneg_stages(solver, relaxed, *, max_iter, callback) -> dict:
     return _merge(relaxed, rest)
 
 
+def _nonneg_fit(A: sp.csr_array, b: np.ndarray, x_start: np.ndarray, *, target: float,
+                max_iter: int = _ANCHOR_ITERS) -> np.ndarray:
+    """A point x ≥ 0 with ``‖A x − b‖ ≤ target`` if projected gradients find one.
+
+    FISTA (Beck & Teboulle 2009) on ½‖A x − b‖² over x ≥ 0 from ``x_start`` (≥ 0),
+    stopped once the residual is at most ``target`` (checked every 10 steps) or after
+    ``max_iter`` steps; the point with the least residual seen is returned.  The step
+    is 1/L with L from 20 power iterations on AᵀA from the all-ones vector, 1.1×:
+    for the non-negative A of rays they approach the largest eigenvalue from below
+    (the caller checks the residual, so a short step costs iterations, not validity).
+    """
+    AT = sp.csr_array(A.T)
+    q = np.ones(A.shape[1])
+    lam = 0.0
+    for _ in range(20):
+        q = AT @ (A @ q)
+        lam = float(np.linalg.norm(q))
+        if lam == 0.0:
+            return x_start
+        q /= lam
+    step = 1.0 / (1.1 * lam)
+    x = x_start.copy()
+    best, best_r = x, float(np.linalg.norm(A @ x - b))
+    yk, t = x.copy(), 1.0
+    for k in range(1, max_iter + 1):
+        x_new = np.maximum(yk - step * (AT @ (A @ yk - b)), 0.0)
+        t_new = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
+        yk = x_new + ((t - 1.0) / t_new) * (x_new - x)
+        x, t = x_new, t_new
+        if k % 10 == 0:
+            r = float(np.linalg.norm(A @ x - b))
+            if r < best_r:
+                best, best_r = x, r
+            if r <= target:
+                break
+    return best
+
+
 class _ADMM:
     """State and iterations of the solver of :func:`tv` (private)."""
 
@@ -748,22 +787,33 @@ class _ADMM:
         return self.embed(x_u)
 
     def _ball_anchor(self) -> np.ndarray:
-        """A point with the least residual ‖A x − b‖ (x ≥ 0 with ``nonneg``), towards which
-        ball candidates are pulled: the least-norm fit, or with ``nonneg`` the fit clipped
-        at 0 if that stays in the ball, else the non-negative least-squares point
-        (``scipy.optimize.lsq_linear``), inside the ball whenever any point is (the
-        clipped fit alone left a feasible 5 × 5 ball problem without a feasible point
-        after 20,000 iterations)."""
+        """A point inside the ball (x ≥ 0 with ``nonneg``) towards which ball candidates
+        are pulled: the least-norm fit; with ``nonneg`` the fit clipped at 0 if that stays
+        in the ball, else a non-negative point with residual at most eps/4 from projected
+        gradients (:func:`_nonneg_fit`), else the non-negative least-squares point,
+        inside the ball whenever any point is (the clipped fit alone left a feasible
+        5 × 5 ball problem without a feasible point after 20,000 iterations).
+
+        The exact non-negative least squares only as the last resort: at 64² with 15 %
+        of rays, ``scipy.optimize.lsq_linear`` took 23-39 s (Lawson-Hanson 4-10 s), the
+        projected gradients 14-63 ms.  (eps/4 rather than eps/2: on three 64² problems
+        stopped at max_iter the candidates pulled towards it end 0.3-2 % lower, as low
+        as with the exact point.)
+        """
         x_ls = self.fit.least_norm(self.b)
         if not self.nonneg:
             return x_ls
         clipped = np.maximum(x_ls, 0.0)
         if self.data_residual(clipped) < self.eps:
             return clipped
+        x_pg = _nonneg_fit(self.A_u, self.b, clipped, target=0.25 * self.eps)
+        if self.data_residual(x_pg) < self.eps:
+            return x_pg
         fit = lsq_linear(self.A_u, self.b, bounds=(0.0, np.inf), tol=1e-12,
                          lsmr_tol="auto", max_iter=2000)
         x_nn = np.maximum(fit.x, 0.0)
-        return x_nn if self.data_residual(x_nn) < self.data_residual(clipped) else clipped
+        best = min((clipped, x_pg, x_nn), key=self.data_residual)
+        return best
 
     def _support_point(self, v_u: np.ndarray, x_u: np.ndarray, tol_r: float) -> np.ndarray:
         """A point of {A x = b, x ≥ 0} on the support of ``x_u``, or ``x_u`` if none is found.
