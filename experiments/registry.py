@@ -111,6 +111,7 @@ BUILTIN_MODULES: tuple[str, ...] = (
     "experiments.adaptive",
     "experiments.paper",
     "experiments.verification",
+    "experiments.random_problems",
 )
 
 
