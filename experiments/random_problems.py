@@ -11,7 +11,9 @@
     ``formulations.tv``.  One row per trial: both statuses and objectives, their
     relative difference ``rel_diff`` (0 below 1e-10·max(1, ‖b‖)), the fast
     solver's certified gap and lower bound,
-    ``bound_ok`` (the lower bound is not above cvxpy's certified optimum), its
+    ``bound_ok`` (the lower bound is not above cvxpy's certified optimum), the
+    indicators ``max_iter`` and ``false_certificate`` (a bound above cvxpy's
+    certified optimum, or a certified objective more than 1e-4 above it), its
     iterations and both times.
 
 The corner cases are the point: a solver that passes the reference problems can
@@ -198,6 +200,11 @@ def random_tv_trial(seed: int, *, constraint: str) -> dict[str, Any]:
     # A certified lower bound above cvxpy's certified optimum would be a false certificate.
     row["bound_ok"] = (bool(lower <= ref_objective + 1e-8 * max(abs(ref_objective), 1e-12))
                        if ref_status == "optimal" and math.isfinite(lower) else None)
+    # Indicators, so that the report's means are fractions of the trials.
+    row["max_iter"] = float(fast.status == "max_iter")
+    row["false_certificate"] = float(row["bound_ok"] is False or (
+        fast.status == "optimal" and ref_status == "optimal" and row["rel_diff"] > 1e-4
+        and row["fast_objective"] > ref_objective))
     return row
 
 
@@ -210,5 +217,6 @@ TV_RANDOM_PROBLEMS = register(Experiment(
     description="Fast TV vs cvxpy on random small problems with corner cases (statuses, "
                 "objective differences, whether each certified bound is below cvxpy's).",
     group_by=("constraint",),
-    metrics=("n_iter", "rel_diff", "fast_gap", "fast_seconds", "cvxpy_seconds"),
+    metrics=("max_iter", "false_certificate", "n_iter", "rel_diff", "fast_seconds",
+             "cvxpy_seconds"),
 ))
