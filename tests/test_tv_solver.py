@@ -759,12 +759,20 @@ def test_nonneg_with_a_repeated_ray_within_tolerance_is_not_called_infeasible() 
     assert out.x.min() >= 0.0
 
 
-def test_a_non_negative_ball_whose_clipped_fit_is_outside_still_returns_a_feasible_point():
+@pytest.mark.parametrize("fallback", [False, True], ids=["projected-gradients", "nnls"])
+def test_a_non_negative_ball_whose_clipped_fit_is_outside_still_returns_a_feasible_point(
+        fallback, monkeypatch):
     """5 × 5 isotropic ball with f ≥ 0 and six dense rays (found by a randomized comparison
     with cvxpy): the least-norm fit clipped at 0 is outside the ball, so no candidate was
     ever feasible (residual 0.121 > eps = 0.116 after 5,000 iterations).  Candidates are
-    now pulled towards the non-negative least-squares point: feasible, and bounded on both
-    sides of the cvxpy optimum."""
+    now pulled towards a non-negative point inside the ball, from projected gradients or,
+    when they fail (forced here), the exact non-negative least-squares point: feasible, and
+    bounded on both sides of the cvxpy optimum."""
+    if fallback:
+        import importlib
+
+        tv_module = importlib.import_module("seethrough.solvers.tv")
+        monkeypatch.setattr(tv_module, "_nonneg_fit", lambda A, b, x_start, **kw: x_start)
     A = np.zeros((6, 25))
     for i, j, v in [
         (0, 4, 0.7042811034311235), (0, 5, 0.42649362111619027), (0, 7, 0.8473331498421475),

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import scipy.sparse as sp
-from scipy.optimize import lsq_linear
+from scipy.optimize import lsq_linear, nnls
 
 from seethrough._validation import (
     check_array,
@@ -86,6 +86,7 @@ _SETTLED_GAP = 0.05  # nonneg: the relaxation is near its optimum ...
 _BINDING = 1e-2  # ... and f >= 0 binds: stop it and go on with the bound
 _SUPPORT_MAX_ENTRIES = 5e7  # dense A_F of the support point: at most 400 MB
 _ANCHOR_ITERS = 2000  # projected-gradient steps of a non-negative ball's anchor
+_DENSE_NNLS_ENTRIES = 4e6  # ... and, should they fail, dense Lawson-Hanson up to this m·n
 _POINT_EVERY = 4
 """Ball / penalty: checks between tries of the point's multiplier while the field's is the
 better one.  Each try is a repair (3-5 ms at 64², 16 ms at 128²): on the noisy benchmark's
@@ -514,7 +515,7 @@ def _no_feasible_point(solver: _ADMM, *, nonneg: bool, early: bool = False) -> s
     and the run goes on.  At the end of a run the LP is solved in full up to
     1e7 entries of A (presolve only above), the dense fits up to 4e7.
     """
-    from scipy.optimize import linprog, lsq_linear, nnls
+    from scipy.optimize import linprog
 
     if solver.constraint == "equality":
         if not nonneg:
@@ -794,9 +795,10 @@ class _ADMM:
         inside the ball whenever any point is (the clipped fit alone left a feasible
         5 × 5 ball problem without a feasible point after 20,000 iterations).
 
-        The exact non-negative least squares only as the last resort: at 64² with 15 %
-        of rays, ``scipy.optimize.lsq_linear`` took 23-39 s (Lawson-Hanson 4-10 s), the
-        projected gradients 14-63 ms.  (eps/4 rather than eps/2: on three 64² problems
+        The exact non-negative least squares only as the last resort (Lawson-Hanson's
+        ``scipy.optimize.nnls`` on the dense A up to ``_DENSE_NNLS_ENTRIES``, else
+        ``scipy.optimize.lsq_linear``): at 64² with 15 % of rays they took 4-10 s and
+        23-39 s, the projected gradients 14-63 ms.  (eps/4 rather than eps/2: on three 64² problems
         stopped at max_iter the candidates pulled towards it end 0.3-2 % lower, as low
         as with the exact point.)
         """
@@ -809,10 +811,19 @@ class _ADMM:
         x_pg = _nonneg_fit(self.A_u, self.b, clipped, target=0.25 * self.eps)
         if self.data_residual(x_pg) < self.eps:
             return x_pg
-        fit = lsq_linear(self.A_u, self.b, bounds=(0.0, np.inf), tol=1e-12,
-                         lsmr_tol="auto", max_iter=2000)
-        x_nn = np.maximum(fit.x, 0.0)
-        return min((clipped, x_pg, x_nn), key=self.data_residual)
+        x_nn = None
+        if self.A_u.shape[0] * self.A_u.shape[1] <= _DENSE_NNLS_ENTRIES:
+            # Lawson-Hanson's active set ends at the exact minimiser (the bounded
+            # trust-region fit below can stall short of it, see _no_feasible_point).
+            try:
+                x_nn = nnls(self.A_u.toarray(), self.b, maxiter=50 * self.A_u.shape[1])[0]
+            except RuntimeError:
+                x_nn = None
+        if x_nn is None:
+            fit = lsq_linear(self.A_u, self.b, bounds=(0.0, np.inf), tol=1e-12,
+                             lsmr_tol="auto", max_iter=2000)
+            x_nn = fit.x
+        return min((clipped, x_pg, np.maximum(x_nn, 0.0)), key=self.data_residual)
 
     def _support_point(self, v_u: np.ndarray, x_u: np.ndarray, tol_r: float) -> np.ndarray:
         """A point of {A x = b, x ≥ 0} on the support of ``x_u``, or ``x_u`` if none is found.
