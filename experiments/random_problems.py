@@ -29,8 +29,6 @@ Run::
 from __future__ import annotations
 
 import math
-import time
-import warnings
 from typing import Any
 
 import numpy as np
@@ -163,7 +161,7 @@ def random_tv_problem(seed: int, constraint: str) -> dict[str, Any]:
 def random_tv_trial(seed: int, *, constraint: str) -> dict[str, Any]:
     """One random problem solved by both solvers (see the module docstring)."""
     import formulations
-    from formulations import InfeasibleProblemError
+    from experiments.verification import _timed
     from seethrough.solvers import tv
 
     p = random_tv_problem(seed, constraint)
@@ -173,18 +171,10 @@ def random_tv_trial(seed: int, *, constraint: str) -> dict[str, Any]:
         "rays": p["rays"], "zeros": p["zeros"], "data": p["data"], "norm": kw["norm"],
         "boundary": kw["boundary"], "nonneg": kw["nonneg"], "eps": kw.get("eps", math.nan),
         "mu": kw.get("mu", math.nan)}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        t = time.perf_counter()
-        fast = tv(A, b, grid, **kw)
-        row["fast_seconds"] = time.perf_counter() - t
-        t = time.perf_counter()
-        try:
-            ref = formulations.tv(A, b, grid, **kw)
-            ref_status, ref_objective = ref.status, float(ref.objective)
-        except InfeasibleProblemError:
-            ref_status, ref_objective = "infeasible", math.nan
-        row["cvxpy_seconds"] = time.perf_counter() - t
+    fast, row["fast_seconds"], _ = _timed(lambda: tv(A, b, grid, **kw))
+    ref, row["cvxpy_seconds"], infeasible = _timed(lambda: formulations.tv(A, b, grid, **kw))
+    ref_status, ref_objective = (("infeasible", math.nan) if infeasible is not None
+                                 else (ref.status, float(ref.objective)))
     lower = float(fast.info.get("lower_bound", math.nan))
     row.update(fast_status=fast.status, fast_objective=float(fast.objective),
                fast_gap=float(fast.info.get("gap", math.nan)), lower_bound=lower,

@@ -537,12 +537,8 @@ def _no_feasible_point(solver: _ADMM, *, nonneg: bool, early: bool = False) -> s
     if early and entries > dense_max:
         return None
     if nonneg and entries <= min(dense_max, 1e7):
-        # Lawson-Hanson's active set (scipy's nnls) ends at the exact minimiser; the
-        # bounded trust-region fit stalled short of it (status -1 on an 8 × 8 problem; at
-        # 64², 81 s and a residual 90 times the minimum, against 2 s for nnls).
-        try:
-            x_fit = nnls(A_u.toarray(), b_u, maxiter=50 * A_u.shape[1])[0]
-        except RuntimeError:
+        x_fit = _dense_nnls(A_u, b_u)
+        if x_fit is None:
             return None  # no verdict
     else:
         dense = entries <= dense_max and not nonneg  # bounded: LSMR, the dense fit stalls
@@ -610,6 +606,20 @@ def _nonneg_stages(solver, relaxed, *, max_iter, callback) -> dict:
     rest = solver.run(x0=np.maximum(relaxed["x"], 0.0),
                       max_iter=max(max_iter - relaxed["n_iter"], 0), callback=callback)
     return _merge(relaxed, rest)
+
+
+def _dense_nnls(A: sp.csr_array, b: np.ndarray) -> np.ndarray | None:
+    """argmin ‖A x − b‖ over x ≥ 0 by Lawson-Hanson's active set (``scipy.optimize.nnls``
+    on the dense A), or None if it does not converge.
+
+    It ends at the exact minimiser; the bounded trust-region fit of ``lsq_linear``
+    stalled short of it (status -1 on an 8 × 8 problem; at 64², 81 s and a residual 90
+    times the minimum, against 2 s for nnls).
+    """
+    try:
+        return nnls(A.toarray(), b, maxiter=50 * A.shape[1])[0]
+    except RuntimeError:
+        return None
 
 
 def _nonneg_fit(A: sp.csr_array, b: np.ndarray, x_start: np.ndarray, *, target: float,
@@ -798,9 +808,9 @@ class _ADMM:
         The exact non-negative least squares only as the last resort (Lawson-Hanson's
         ``scipy.optimize.nnls`` on the dense A up to ``_DENSE_NNLS_ENTRIES``, else
         ``scipy.optimize.lsq_linear``): at 64² with 15 % of rays they took 4-10 s and
-        23-39 s, the projected gradients 14-63 ms.  (eps/4 rather than eps/2: on three 64² problems
-        stopped at max_iter the candidates pulled towards it end 0.3-2 % lower, as low
-        as with the exact point.)
+        23-39 s, the projected gradients 14-63 ms.  (eps/4 rather than eps/2: on three
+        64² problems stopped at max_iter the candidates pulled towards it end 0.3-2 %
+        lower, as low as with the exact point.)
         """
         x_ls = self.fit.least_norm(self.b)
         if not self.nonneg:
@@ -813,12 +823,7 @@ class _ADMM:
             return x_pg
         x_nn = None
         if self.A_u.shape[0] * self.A_u.shape[1] <= _DENSE_NNLS_ENTRIES:
-            # Lawson-Hanson's active set ends at the exact minimiser (the bounded
-            # trust-region fit below can stall short of it, see _no_feasible_point).
-            try:
-                x_nn = nnls(self.A_u.toarray(), self.b, maxiter=50 * self.A_u.shape[1])[0]
-            except RuntimeError:
-                x_nn = None
+            x_nn = _dense_nnls(self.A_u, self.b)
         if x_nn is None:
             fit = lsq_linear(self.A_u, self.b, bounds=(0.0, np.inf), tol=1e-12,
                              lsmr_tol="auto", max_iter=2000)
