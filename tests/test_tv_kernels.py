@@ -14,6 +14,7 @@ from seethrough.solvers import _lapack_pair as pair
 from seethrough.solvers._blas import _handles, single_thread_blas
 from seethrough.solvers._tv_data import GramSolver
 from seethrough.solvers._tv_kernels import (
+    LaplacianSolver,
     adjoint_into,
     dual_field_step,
     fused_v_step,
@@ -31,6 +32,31 @@ def _dense_d(shape, periodic):
     dh = sp.kron(sp.eye(ny), difference_matrix(nx, b))
     dv = sp.kron(difference_matrix(ny, b), sp.eye(nx))
     return sp.vstack([dh, dv]).toarray()
+
+
+@pytest.mark.parametrize("shape", SHAPES + [(6, 9), (8, 8)])
+@pytest.mark.parametrize("periodic", [True, False])
+@pytest.mark.parametrize("direct", [True, False])
+def test_laplacian_solves_match_the_dense_system(shape, periodic, direct) -> None:
+    """``solve`` is (ρ DᵀD + c I)⁻¹, ``pinv`` the pseudo-inverse of DᵀD (numpy.linalg.pinv), for
+    maps and stacks, through pocketfft's direct binding and through scipy.fft."""
+    d = _dense_d(shape, periodic)
+    lap_dense = d.T @ d
+    lap = LaplacianSolver(shape, periodic, direct=direct)
+    if not direct:
+        assert lap.direct is None
+    rng = np.random.default_rng(7)
+    r = rng.standard_normal(shape)
+    rho, c = 2.5, 0.7
+    want = np.linalg.solve(rho * lap_dense + c * np.eye(r.size), r.ravel())
+    np.testing.assert_allclose(lap.solve(r, rho, c).ravel(), want, rtol=1e-10, atol=1e-12)
+    stack = rng.standard_normal((3, *shape))
+    pinv = np.linalg.pinv(lap_dense)
+    got = lap.pinv(stack).reshape(3, -1)
+    np.testing.assert_allclose(got, stack.reshape(3, -1) @ pinv.T, rtol=1e-9, atol=1e-11)
+    # c = 0: the minimum-norm solution of the singular system (constants projected out)
+    np.testing.assert_allclose(lap.solve(r, rho, 0.0).ravel(), pinv @ r.ravel() / rho,
+                               rtol=1e-9, atol=1e-11)
 
 
 def _shrink(x, t, iso):
