@@ -236,3 +236,89 @@ def test_noisy_problems_with_zero_cells_certify_through_the_points_multiplier(co
     assert out.info["gap"] <= 1e-6
     assert out.info["lower_bound"] <= ref.objective + 1e-8 * abs(ref.objective)
     assert abs(out.objective - ref.objective) <= 2e-6 * abs(ref.objective)
+
+
+def _nearly_constant_instance(seed: int):
+    """6 × 6, two to seven rays, μ = 1e-6-1e-4 against data of size 100: the optimum is
+    a map close to a constant (TV outweighs the data term)."""
+    rng = np.random.default_rng(seed)
+    grid = Grid((6, 6))
+    tx, rx = sample(grid, "random", rate=float(rng.uniform(5, 20)), seed=seed)
+    A = ray_matrix(grid, tx, rx).tocsr()
+    alpha = builtin_map("fig13", grid.shape).astype(float)
+    b = 100.0 * (A @ alpha.ravel() + 0.05 * rng.standard_normal(A.shape[0]))
+    kw = dict(norm=["anisotropic", "isotropic"][seed % 2], constraint="penalty",
+              boundary=["periodic", "neumann"][(seed // 2) % 2], nonneg=False,
+              mu=float(10 ** rng.uniform(-6, -4)))
+    return grid, A, b, kw
+
+
+@pytest.mark.parametrize("case", ["two rays, seed 3", "two rays, seed 11", "4 x 4, b x 1e6"])
+def test_penalty_optima_near_a_constant_certify_through_the_constant_shift(case) -> None:
+    """ADMM moves the constant mode through the data split only: with μ‖a‖² small these
+    runs ended at max_iter 231, 6,880 and 77 times above cvxpy's optimum.  The candidate
+    shifted by its best constant (exact, or a golden-section search with zero cells)
+    certifies them at tol = 1e-6, below cvxpy's optimum."""
+    from experiments.random_problems import random_tv_problem
+    from seethrough.solvers import tv
+
+    if case.startswith("4 x 4"):  # two rays, data scaled by 1e6, μ = 3.5e-6
+        p = random_tv_problem(1318527183, "penalty")
+        A, b, grid, kw = p["A"], p["b"], p["grid"], p["kwargs"]
+    else:
+        grid, A, b, kw = _nearly_constant_instance(int(case.rsplit(" ", 1)[1]))
+    out = tv(A, b, grid, tol=1e-6, max_iter=3000, **kw)
+    ref = formulations.tv(A, b, grid, **kw)
+    assert ref.status == "optimal"
+    assert out.status == "optimal"
+    assert out.info["lower_bound"] <= ref.objective + 1e-8 * abs(ref.objective)
+    assert abs(out.objective - ref.objective) <= 2e-6 * abs(ref.objective)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_constant_shift_is_the_best_constant_by_a_dense_scan(seed) -> None:
+    """``_shifted`` against the objective evaluated on 20,001 constants around its answer
+    (zero cells, both norms and boundaries, f ≥ 0 or not): none is lower by more than
+    rounding, and the point is never worse than the unshifted one."""
+    import importlib
+
+    from seethrough.operators import difference_matrix
+
+    tv_module = importlib.import_module("seethrough.solvers.tv")
+    rng = np.random.default_rng(100 + seed)
+    grid = Grid((5, 7))
+    tx, rx = sample(grid, "random", rate=float(rng.uniform(10, 40)), seed=seed)
+    A = ray_matrix(grid, tx, rx).tocsr()
+    zero = rng.random(grid.shape) < (0.0 if seed == 0 else 0.3)
+    nonneg = bool(seed % 3 == 2)
+    kw = dict(norm=["anisotropic", "isotropic"][seed % 2], constraint="penalty",
+              boundary=["periodic", "neumann"][(seed // 2) % 2], zero=zero, nonneg=nonneg,
+              mu=float(10 ** rng.uniform(-3, 1)))
+    b = A @ rng.uniform(0, 2, grid.n) + 5.0
+    s = tv_module._ADMM(A, b, grid.shape, eps=None, tol=1e-6, **kw)
+    s.setup()
+    x_u = rng.uniform(0, 1, s.keep.size)
+    # The objective written out: dense differences of the embedded map (Eq. 16) plus
+    # (μ/2)‖A f − b‖².
+    bnd = kw["boundary"]
+    ny, nx = grid.shape
+    d = np.vstack([np.kron(np.eye(ny), difference_matrix(nx, bnd).toarray()),
+                   np.kron(difference_matrix(ny, bnd).toarray(), np.eye(nx))])
+    Ad = A.toarray()
+
+    def objective(c: float) -> float:
+        f = np.zeros(grid.n)
+        f[s.keep] = x_u + c
+        g = (d @ f).reshape(2, -1)
+        tv = np.hypot(g[0], g[1]).sum() if kw["norm"] == "isotropic" else np.abs(g).sum()
+        return float(tv + 0.5 * kw["mu"] * np.sum((Ad @ f - b) ** 2))
+
+    shifted = s._shifted(x_u.copy())
+    c = float(np.mean(shifted - x_u))
+    np.testing.assert_allclose(shifted - x_u, c, atol=1e-12)
+    best = objective(c)
+    assert best <= objective(0.0) + 1e-12 * abs(objective(0.0))
+    scan = c + np.linspace(-2.0, 2.0, 20001) * max(abs(c), 1.0)
+    if nonneg:
+        scan = scan[scan >= -x_u.min()]
+    assert best <= min(objective(t) for t in scan) + 1e-9 * abs(best)

@@ -87,6 +87,7 @@ _BINDING = 1e-2  # ... and f >= 0 binds: stop it and go on with the bound
 _SUPPORT_MAX_ENTRIES = 5e7  # dense A_F of the support point: at most 400 MB
 _ANCHOR_ITERS = 2000  # projected-gradient steps of a non-negative ball's anchor
 _DENSE_NNLS_ENTRIES = 4e6  # ... and, should they fail, dense Lawson-Hanson up to this m·n
+_SHIFT_STEPS = 100  # golden-section steps of the penalty's constant shift (0.618¹⁰⁰ ≈ 1e-21)
 _POINT_EVERY = 4
 """Ball / penalty: checks between tries of the point's multiplier while the field's is the
 better one.  Each try is a repair (3-5 ms at 64², 16 ms at 128²): on the noisy benchmark's
@@ -702,6 +703,8 @@ class _ADMM:
         self._pn_b = None
         self._ray_bound: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._ell: np.ndarray | None = None  # row sums A 1 of the kept rays
+        self._shift_terms: np.ndarray | None = None  # see _shifted
+        self._shift_s: np.ndarray | None = None
         # Equality: the rows dropped as dependent keep the mismatch the projector accepted
         # as consistent (up to 1e-7 of max|b|), so feasibility allows it (otherwise data
         # inconsistent at 1e-9-1e-7 ran to max_iter with no point ever feasible).
@@ -783,6 +786,8 @@ class _ADMM:
             return self.embed(x_u)
         if self.nonneg:
             x_u = np.maximum(x_u, 0.0)
+        if self.constraint == "penalty":
+            x_u = self._shifted(x_u)
         if self.constraint == "ball":
             r = self.data_residual(x_u)
             if r > self.eps:
@@ -796,6 +801,76 @@ class _ADMM:
                     lam = min(1.0, lam * (1 + 1e-9) + 1e-15)
                     x_u = (1 - lam) * x_u + lam * self._x_ls
         return self.embed(x_u)
+
+    def _shifted(self, x_u: np.ndarray) -> np.ndarray:
+        """Penalty: ``x_u + c`` with the constant c that minimises the objective.
+
+        A constant added to the unknown cells changes TV only on the differences
+        between unknown and zero cells, and the data term is a quadratic in c with
+        minimiser ``c_d = ℓᵀ(b − A x)/ℓᵀℓ`` (ℓ = A 1): without zero cells the best c is
+        ``c_d`` (and ``≥ −min x`` with f ≥ 0), exactly.  With zero cells the objective
+        is convex in c: every TV term that changes is minimised at a c between the
+        zeros ``−g/s`` of its changing differences ``g + c s`` (s = ±1, between an
+        unknown and a zero cell), so the minimiser lies between those zeros and ``c_d``,
+        where a golden-section search finds it.
+
+        Why: ADMM moves the constant mode through the data split only, and with μ‖a‖²
+        small (or ρ grown large) it barely moves.  Measured on 4 × 4 to 6 × 6 problems
+        whose optimum is nearly constant: the iterate stayed 0.6 to 6,880 times above the
+        optimum after 2,000-5,000 iterations; the shifted candidates certify in 90-530
+        (``tests/test_tv_certificate.py``).
+        """
+        if self._ell is None:
+            self._ell = self.A_eff @ np.ones(self.A_eff.shape[1])
+        ell = self._ell
+        ll = float(ell @ ell)
+        r = self.b_eff - self.A_eff @ x_u
+        lr = float(ell @ r)
+        c_data = lr / ll if ll > 0 else 0.0
+        c_low = -float(x_u.min()) if self.nonneg and x_u.size else -math.inf
+        if self._shift_terms is None:
+            u = self.embed(np.ones(self.keep.size))
+            s_u = grad(u, self.periodic)
+            self._shift_terms = np.flatnonzero((s_u != 0).any(axis=0).ravel())
+            self._shift_s = s_u.reshape(2, -1)[:, self._shift_terms]
+        cells = self._shift_terms
+        if cells.size == 0:
+            c = max(c_data, c_low)
+            return x_u + c if c != 0 and math.isfinite(c) else x_u
+        x = self.embed(x_u)
+        g = grad(x, self.periodic).reshape(2, -1)[:, cells]
+        s_c = self._shift_s
+        half_mu = 0.5 * self.mu
+
+        def value(c: float) -> float:  # objective(x + c) − objective(x)
+            t = g + c * s_c
+            tv_c = (np.hypot(t[0], t[1]).sum() if self.isotropic else np.abs(t).sum())
+            return float(tv_c) + half_mu * (c * c * ll - 2.0 * c * lr)
+
+        # Each changing difference is g + c·s with s = ±1: zero at c = −g/s.
+        roots = -g[s_c != 0] / s_c[s_c != 0]
+        lo = min(c_data, float(roots.min()))
+        hi = max(c_data, float(roots.max()))
+        lo = max(lo, c_low)
+        hi = max(hi, lo)
+        phi = (math.sqrt(5.0) - 1.0) / 2.0
+        a, b = lo, hi
+        c1, c2 = b - phi * (b - a), a + phi * (b - a)
+        v1, v2 = value(c1), value(c2)
+        for _ in range(_SHIFT_STEPS):
+            if b - a <= 1e-15 * max(abs(a), abs(b), 1e-300):
+                break
+            if v1 <= v2:
+                b, c2, v2 = c2, c1, v1
+                c1 = b - phi * (b - a)
+                v1 = value(c1)
+            else:
+                a, c1, v1 = c1, c2, v2
+                c2 = a + phi * (b - a)
+                v2 = value(c2)
+        c, v = (c1, v1) if v1 <= v2 else (c2, v2)
+        base = value(0.0) if c_low <= 0.0 else math.inf
+        return x_u + c if v < base else x_u
 
     def _ball_anchor(self) -> np.ndarray:
         """A point inside the ball (x ≥ 0 with ``nonneg``) towards which ball candidates
