@@ -848,3 +848,27 @@ def test_nonneg_fit_reaches_the_nonnegative_least_squares_minimum() -> None:
     x_t = tv_module._nonneg_fit(A, b, start, target=target)
     assert x_t.min() >= 0.0
     assert float(np.linalg.norm(A @ x_t - b)) <= target
+
+
+@pytest.mark.parametrize("case", ["full rank", "repeated rays", "coinciding on the support"])
+def test_support_projection_is_the_nearest_point_of_the_affine_set(case) -> None:
+    """``_project_affine`` (pivoted Cholesky of AAᵀ, refined) against the textbook
+    projection v − A⁺(A v − b) with numpy's SVD pseudo-inverse, for consistent data on
+    rank-deficient systems too."""
+    import importlib
+
+    tv_module = importlib.import_module("seethrough.solvers.tv")
+    rng = np.random.default_rng(["full rank", "repeated rays",
+                                 "coinciding on the support"].index(case))
+    A = rng.random((12, 40)) * (rng.random((12, 40)) < 0.4)
+    if case == "repeated rays":
+        A[6:] = 2.0 * A[:6]
+    elif case == "coinciding on the support":
+        A[:, :20] = 0.0  # rows become combinations of a few columns' patterns
+        A[4:8, 20:] = A[:4, 20:] + A[8:12, 20:]
+    b = A @ rng.random(40)
+    v = rng.standard_normal(40)
+    want = v - np.linalg.pinv(A) @ (A @ v - b)
+    got = tv_module._project_affine(sp.csr_array(A), b, v)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(A @ got, b, rtol=1e-10, atol=1e-10)
