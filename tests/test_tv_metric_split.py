@@ -15,7 +15,11 @@ from seethrough.sampling import sample, square_route
 from seethrough.solution import OPTIMAL
 from seethrough.solvers import tv
 from seethrough.solvers._tv_kernels import LaplacianSolver
-from seethrough.solvers._tv_metric_split import BallMetricProjector, MetricProjector
+from seethrough.solvers._tv_metric_split import (
+    BallMetricProjector,
+    MetricProjector,
+    NonnegMetricStep,
+)
 from tests.conftest import dense_difference
 
 formulations = pytest.importorskip("formulations")
@@ -163,4 +167,70 @@ def test_anisotropic_ball_goes_on_in_the_second_stage_to_the_cvxpy_optimum() -> 
     assert out.info["stage"] == "metric split"
     assert np.linalg.norm(A @ out.x.ravel() - noisy) <= eps * (1 + 1e-4)
     ref = formulations.tv(A, noisy, grid, constraint="ball", eps=eps)
+    assert abs(out.objective - ref.objective) <= 1e-4 * abs(ref.objective)
+
+
+@pytest.mark.parametrize("boundary", ["periodic", "neumann"])
+@pytest.mark.parametrize("eps", [None, 0.05, 50.0])
+def test_nonneg_metric_step_matches_the_dense_problem(boundary, eps) -> None:
+    """f = argmin ½‖Df − g‖² + (κ/2)‖f − h‖² with A f = b (dense KKT solve) or
+    ‖A f − b‖ ≤ eps (Clarabel), and the step's multiplier y in L f − Dᵀg − κh + Aᵀy = 0."""
+    rng = np.random.default_rng(6)
+    shape, m, kappa = (5, 6), 8, 0.7
+    n = shape[0] * shape[1]
+    periodic = boundary == "periodic"
+    A = rng.random((m, n)) * (rng.random((m, n)) < 0.4)
+    b = 3.0 * rng.standard_normal(m)
+    g = rng.standard_normal((2, *shape))
+    h = rng.standard_normal(shape)
+    D = dense_difference(shape, periodic)
+    L = D.T @ D + kappa * np.eye(n)
+    rhs = D.T @ g.ravel() + kappa * h.ravel()
+    step = NonnegMetricStep(sp.csr_array(A), b, LaplacianSolver(shape, periodic), kappa=kappa,
+                            eps=eps)
+    got = step.project(g, h, periodic).ravel()
+    np.testing.assert_allclose(L @ got - rhs + A.T @ step.y, 0.0, atol=1e-9)
+    if eps is None:
+        kkt = np.block([[L, A.T], [A, np.zeros((m, m))]])
+        want = np.linalg.solve(kkt, np.concatenate([rhs, b]))
+        np.testing.assert_allclose(got, want[:n], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(step.y, want[n:], rtol=1e-8, atol=1e-9)
+        return
+    cp = pytest.importorskip("cvxpy")
+    f = cp.Variable(n)
+    prob = cp.Problem(cp.Minimize(0.5 * cp.sum_squares(D @ f - g.ravel())
+                                  + 0.5 * kappa * cp.sum_squares(f - h.ravel())),
+                      [cp.norm(A @ f - b, 2) <= eps])
+    prob.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    assert np.linalg.norm(A @ got - b) <= eps * (1 + 1e-9)
+    np.testing.assert_allclose(got, f.value, atol=1e-5)  # strongly convex: unique
+    if eps > 1.0:  # the large ball does not bind: no multiplier
+        assert not step.y.any()
+
+
+@pytest.mark.parametrize(("sigma0", "seed"), [(0.0, 2), (0.01, 0), (0.1, 0)])
+def test_nonneg_problems_are_certified_by_the_bound_split_at_the_cvxpy_optimum(sigma0,
+                                                                                seed) -> None:
+    """f ≥ 0, 24² random rays: equality on noiseless data, balls of σ₀ = 0.01 and 0.1.
+    The stage with the bound split (and the exact data step) certifies them (in 1,590,
+    810 and 420 iterations; the first stage's split v = f ended the first two at
+    max_iter = 5,000 with gaps 4.3e-4 and 1.5e-4, and took 1,200 on the third); its
+    bound is below Clarabel's optimum and its objective within the tolerance of it."""
+    from seethrough.channel import ball_radius
+
+    grid, A, b = _random_instance(24, seed)
+    kw = {"constraint": "equality"}
+    if sigma0 > 0:
+        b = b + sigma0 * np.random.default_rng(seed).standard_normal(b.size)
+        kw = {"constraint": "ball", "eps": ball_radius(sigma0, A.shape[0])}
+    seen = []
+    out = tv(A, b, grid, nonneg=True, tol=1e-4, max_iter=5000,
+             callback=lambda k, x: seen.append(k), **kw)
+    assert out.status == OPTIMAL
+    assert out.info["stage"] == "nonneg metric split"
+    assert seen == list(range(1, out.n_iter + 1))
+    assert out.x.min() >= 0.0
+    ref = formulations.tv(A, b, grid, nonneg=True, **kw)
+    assert ref.status == "optimal"
+    assert out.info["lower_bound"] <= ref.objective * (1 + 1e-7)
     assert abs(out.objective - ref.objective) <= 1e-4 * abs(ref.objective)

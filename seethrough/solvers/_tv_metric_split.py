@@ -229,14 +229,15 @@ class BallMetricProjector(_MetricStep):
 
 @numba.njit(cache=True, nogil=True)
 def _ball_residual(eig, rh, lh, delta):  # pragma: no cover - compiled
-    """``(‖A f − b‖, c)`` of the shifted step in M's eigenbasis (see BallMetricProjector)."""
+    """``(‖A f − b‖, c)`` of the shifted step in M's eigenbasis (see BallMetricProjector;
+    with ``lh`` = 0, no constant: c = 0, as in :class:`NonnegMetricStep`)."""
     s1 = 0.0
     s2 = 0.0
     for i in range(eig.size):
         d = 1.0 / (eig[i] + delta)
         s1 += d * lh[i] * rh[i]
         s2 += d * lh[i] * lh[i]
-    c = -s1 / s2
+    c = -s1 / s2 if s2 > 0.0 else 0.0
     acc = 0.0
     for i in range(eig.size):
         t = delta / (eig[i] + delta) * (rh[i] + c * lh[i])
@@ -344,16 +345,8 @@ def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
             breakdown = it
             it -= 1
             break
-        # Polynomial-decay average (weights growing like k², Shamir & Zhang 2013):
-        # early multipliers are far off and weigh little.
-        gamma = (_ETA + 1.0) / (it + _ETA)
-        z_avg *= 1.0 - gamma
-        z_avg += gamma * rho * u
-        hist["iteration"].append(it)
-        hist["objective"].append(tv_f + s.data_term(f.ravel()))
-        hist["primal_residual"].append(r_pri)
-        hist["dual_residual"].append(r_dual)
-        hist["rho"].append(rho)
+        _average(z_avg, rho * u, it)
+        _record(hist, it, tv_f + s.data_term(f.ravel()), r_pri, r_dual, rho)
         gap_now = math.nan
         if it % _CHECK_EVERY == 0 and it >= min(next_polish, next_check) or it == max_iter:
             do_polish = it >= next_polish
@@ -373,15 +366,207 @@ def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
             callback(it, f.copy())
         if converged:
             break
+    return _stage_result(s, first, best, n_iter=it, converged=converged, hist=hist,
+                         rho=rho, breakdown=breakdown, stage="metric split")
+
+
+def _average(avg: np.ndarray, value: np.ndarray, it: int) -> None:
+    """Polynomial-decay average, in place (weights growing like k², Shamir & Zhang 2013):
+    early multipliers are far off and weigh little."""
+    gamma = (_ETA + 1.0) / (it + _ETA)
+    avg *= 1.0 - gamma
+    avg += gamma * value
+
+
+def _record(hist: dict, it: int, objective: float, r_pri: float, r_dual: float,
+            rho: float) -> None:
+    """One iteration's row of a stage's history (its gap is appended after the check)."""
+    for key, value in (("iteration", it), ("objective", objective),
+                       ("primal_residual", r_pri), ("dual_residual", r_dual), ("rho", rho)):
+        hist[key].append(value)
+
+
+def _stage_result(s: Any, first: dict, best: dict, *, n_iter: int, converged: bool,
+                  hist: dict, **info: Any) -> dict:
+    """A stage's result dict, like ``tv._ADMM.run``'s, from its best point and bound."""
     x = best["x"]
-    objective = s.objective(x)
-    info = dict(first["info"])
-    info.update(gap=best["gap"],
-                lower_bound=best["lb"] if math.isfinite(best["lb"]) else math.nan,
-                residual=s.data_residual(x.ravel()[s.keep]) * s.a_scale,
-                polished=best["polished"],
-                y=None if best["y"] is None else s._y_original(best["y"]),
-                rho=rho, breakdown=breakdown, stage="metric split")
-    return {"x": x, "objective": objective, "n_iter": it, "converged": converged,
-            "gap": best["gap"], "history": pd.DataFrame(hist), "info": info,
+    out_info = dict(first["info"])
+    out_info.update(gap=best["gap"],
+                    lower_bound=best["lb"] if math.isfinite(best["lb"]) else math.nan,
+                    residual=s.data_residual(x.ravel()[s.keep]) * s.a_scale,
+                    polished=best["polished"],
+                    y=None if best["y"] is None else s._y_original(best["y"]), **info)
+    return {"x": x, "objective": s.objective(x), "n_iter": n_iter, "converged": converged,
+            "gap": best["gap"], "history": pd.DataFrame(hist), "info": out_info,
             "z": best.get("z"), "y_scaled": best["y"], "lower_bound": best["lb"]}
+
+
+# ----------------------------------------------------------------------------- f >= 0
+_KAPPA = 1.0
+"""σ/ρ of the bound split ``p = f`` in :func:`run_nonneg_split` (measured at 64² random,
+equality and a tight ball: 0.3, 1 and 3 reached 1e-4 of the optimum in 250-300 resp.
+510-570 iterations, 1 the fewest)."""
+
+
+def available_nonneg(s: Any) -> bool:
+    """Whether :func:`run_nonneg_split` applies to the solver state ``s`` (``tv._ADMM``)."""
+    if not s.nonneg or s.isotropic or s.keep.size != s.n or s.A_eff.shape[0] == 0:
+        return False
+    if s.constraint not in ("equality", "ball") or work(s.A_eff) > _MAX_WORK:
+        return False
+    if s.constraint == "equality":
+        return getattr(s.proj, "gram", None) is not None
+    return bool(getattr(s.fit, "direct", False))
+
+
+class NonnegMetricStep:
+    """``f = argmin ‖D f − g‖² + κ ‖f − h‖²`` over ``{A f = b}`` or ``{‖A f − b‖ ≤ eps}``.
+
+    With ``L = DᵀD + κ I`` (positive definite, diagonal in the FFT / DCT basis) the
+    optimality conditions ``L f − Dᵀg − κh + Aᵀy = 0`` give ``f = f₀ − L⁻¹Aᵀy`` with
+    ``f₀ = L⁻¹(Dᵀg + κh)`` and ``y = M⁻¹(A f₀ − b)`` (equality, ``M = A L⁻¹ Aᵀ``
+    factored once) or ``y = (A f − b)/δ``, ``A f − b = δ (M + δ I)⁻¹(A f₀ − b)`` with the
+    δ > 0 that puts the residual on the sphere of radius eps (ball, from M's
+    eigendecomposition, made once; :func:`ball_shift` without a constant).  ``y`` (the
+    step's data multiplier) is kept.
+    """
+
+    def __init__(self, A: sp.csr_array, b: np.ndarray, lap: LaplacianSolver, *,
+                 kappa: float, eps: float | None) -> None:
+        self.A, self.b, self.lap, self.kappa, self.eps = A, b, lap, kappa, eps
+        self.AT = sp.csr_array(A.T)
+        self.shape = lap.shape
+        self._div = np.empty(self.shape)
+        m = A.shape[0]
+        M = np.empty((m, m))
+        for start in range(0, m, _CHUNK):
+            stop = min(start + _CHUNK, m)
+            rays = A[start:stop].toarray().reshape(stop - start, *self.shape)
+            M[start:stop] = self.lap.solve(rays, 1.0, kappa).reshape(stop - start, -1) @ self.AT
+        M = np.asfortranarray(0.5 * (M + M.T))
+        self.y = np.zeros(m)
+        if eps is None:
+            U, info = sla.lapack.dpotrf(M, lower=0, overwrite_a=1, clean=1)
+            d = np.abs(np.diag(U))
+            if info != 0 or (d.size and not d.min() ** 2 > _PIVOT_RTOL * d.max() ** 2):
+                msg = f"A L⁻¹ Aᵀ is not positive definite to working precision (dpotrf {info})"
+                raise np.linalg.LinAlgError(msg)
+            self.gram = GramSolver(np.asfortranarray(U), self._matvec)
+        else:
+            lam, Q = sla.eigh(M, overwrite_a=True, check_finite=False)
+            self.eig = np.maximum(lam, 0.0)
+            self.Q, self.QT = Q, np.ascontiguousarray(Q.T)
+            self._no_ell = np.zeros(m)
+            self.delta = 1.0  # the last step's shift: the next search starts there
+
+    def _matvec(self, h: np.ndarray) -> np.ndarray:
+        return self.A @ self.lap.solve((self.AT @ h).reshape(self.shape), 1.0,
+                                       self.kappa).ravel()
+
+    def project(self, g: np.ndarray, h: np.ndarray, periodic: bool) -> np.ndarray:
+        """The f-step for the difference field ``g`` (2, ny, nx) and the bound's ``h``."""
+        adjoint_into(g, periodic, self._div)
+        self._div += self.kappa * h
+        f0 = self.lap.solve(self._div, 1.0, self.kappa)
+        r0 = self.A @ f0.ravel() - self.b
+        if self.eps is None:
+            y = self.gram.solve(r0)
+        elif float(np.linalg.norm(r0)) <= self.eps:
+            self.y = np.zeros_like(r0)
+            return f0
+        else:
+            rh = self.QT @ r0
+            self.delta, _ = ball_shift(self.eig, rh, self._no_ell, self.eps, self.delta)
+            y = self.Q @ (rh / (self.eig + self.delta))
+        self.y = y
+        return f0 - self.lap.solve((self.AT @ y).reshape(self.shape), 1.0, self.kappa)
+
+
+def run_nonneg_split(s: Any, first: dict, *, max_iter: int, callback,
+                     ask_infeasible: Any = None, ask_after: int = 0) -> dict:
+    """ADMM for f ≥ 0 (equality or ball, anisotropic, every cell unknown) from the result
+    ``first`` of the relaxation: the blocks are f (with the data set, exactly:
+    :class:`NonnegMetricStep`) and (w, p) with ``w = D f`` (soft thresholding) and
+    ``p = f`` (clipping at 0), both over-relaxed.
+
+    At a fixed point ``Dᵀz + σ u_p + Aᵀ(ρ y) = 0`` with ``z = ρ u`` and ``y`` the f-step's
+    data multiplier, so ``(z, −ρ y)`` is a dual pair whose field residual
+    ``Dᵀz − Aᵀ(−ρy) = −σ u_p`` is the bound's multiplier (≥ 0 where p = 0); it is
+    certified as in the first stage (:meth:`tv._ADMM.lower_bound`), for the last pair
+    and for the polynomial-decay average of the pairs.  With no feasible point after
+    ``ask_after`` iterations in all, ``ask_infeasible()`` is asked once whether there is
+    one (a reason why not, or "" / None); a reason stops the stage.
+
+    Measured at 64² with 15 % rays, f ≥ 0, tol = 1e-4, two draws each (iterations in
+    all, against the first stage's ADMM with the split ``p = f`` added): random rays,
+    noiseless equality 450-750 (480-880), balls of σ₀ = 0.01 1,100-1,430 (5,000,
+    max_iter), 0.0316 930-970 (4,540-5,000), 0.1 500-700 (1,620-1,830), 0.316 480-530
+    (870-980), 1.0 700-760 (500); coordinated rays, balls of σ₀ = 0.01-0.316
+    360-1,760 (740-3,410), 1.0 360-540 (450-510).  Solve times fell in proportion
+    (σ₀ = 0.01 random: 2.4-4.4 s against 11.7-12.1 s on a slow day).
+    """
+    periodic, iso = s.periodic, s.isotropic
+    f = first["x"]
+    best = {"x": f, "obj": s.objective(f) if s.feasible(f) else math.inf,
+            "lb": first["lower_bound"], "polished": first["info"]["polished"],
+            "y": first["y_scaled"], "z": first["z"]}
+    best["gap"] = (max(best["obj"] - best["lb"], 0.0) / s.gap_scale(best["obj"])
+                   if math.isfinite(best["obj"]) else math.inf)
+    rho = _RHO / max(float(np.abs(f).max(initial=0.0)), 1e-12)
+    sigma = _KAPPA * rho
+    proj = NonnegMetricStep(s.A_eff, s.b_eff, s.lap, kappa=_KAPPA,
+                            eps=s.eps if s.constraint == "ball" else None)
+    w = grad(f, periodic)
+    p = np.maximum(f, 0.0)
+    u = np.zeros_like(w)
+    up = np.zeros_like(f)
+    z_avg = np.zeros_like(w)
+    y_avg = np.zeros(s.A_eff.shape[0])
+    no_lam = np.zeros(s.shape)
+    scratch, div, dw = np.empty(s.shape), np.empty(s.shape), np.empty_like(w)
+    hist = {k: [] for k in ("iteration", "objective", "primal_residual", "dual_residual",
+                            "rho", "gap")}
+    converged, breakdown, it, next_check = best["gap"] <= s.tol, None, 0, 0
+    n_before, infeasible = first["n_iter"], None
+    for it in range(1, (0 if converged else max_iter) + 1):
+        f = proj.project(w - u, p - up, periodic)
+        y = -rho * proj.y
+        s_gw, tv_f, _ = fused_w_step(f, w, u, no_lam, no_lam, scratch, dw, 1.0 / rho,
+                                     _RELAX, periodic, iso)
+        fr = _RELAX * f + (1.0 - _RELAX) * p
+        p_old = p
+        p = np.maximum(fr + up, 0.0)
+        up += fr - p
+        adjoint_into(dw, periodic, div)
+        r_pri = math.sqrt(s_gw + float(np.sum((f - p) ** 2)))
+        r_dual = float(np.linalg.norm(rho * div + sigma * (p - p_old)))
+        if not math.isfinite(r_pri + r_dual):
+            breakdown = it
+            it -= 1
+            break
+        _average(z_avg, rho * u, it)
+        _average(y_avg, y, it)
+        _record(hist, it, tv_f, r_pri, r_dual, rho)
+        gap_now = math.nan
+        if it % _CHECK_EVERY == 0 and it >= next_check or it == max_iter:
+            x = s.primal_candidate(p)
+            if s.feasible(x):
+                obj = s.objective(x)
+                x_u = x.ravel()[s.keep]
+                for zz, yy, k in ((rho * u, y, 0), (z_avg, y_avg, _PROJECTIONS)):
+                    lb, y_c = s.lower_bound(zz, yy, x_u, n_project=k, objective=obj)
+                    s._update_best(best, x, obj, lb, y_c, polished=False, z=s._last_z)
+            gap_now = best["gap"]
+            converged = best["gap"] <= s.tol
+            next_check = next_certificate(it, best["gap"], s.tol, _CHECK_EVERY)
+            if (not math.isfinite(best["obj"]) and ask_infeasible is not None
+                    and infeasible is None and it + n_before >= ask_after):
+                infeasible = ask_infeasible() or ""
+        hist["gap"].append(gap_now)
+        if callback is not None:
+            callback(it, f.copy())
+        if converged or infeasible:
+            break
+    return _stage_result(s, first, best, n_iter=it, converged=converged, hist=hist,
+                         rho=rho, breakdown=breakdown, stage="nonneg metric split",
+                         infeasible=infeasible or None)

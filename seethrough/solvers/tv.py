@@ -86,9 +86,20 @@ bound; see :func:`_two_stages`).  Coordinated equality data certify within 10-20
 _SETTLED_GAP = 0.05  # nonneg: the relaxation is near its optimum ...
 _BINDING = 1e-2  # ... and f >= 0 binds: stop it and go on with the bound
 _SUPPORT_MAX_ENTRIES = 5e7  # dense A_F of the support point: at most 400 MB
+_SUPPORT_ROUNDS = 8
+"""Supports tried per support point, each without the cells the last one made negative
+(measured at 64² random rays, f ≥ 0 equality: 5-8 rounds from the ADMM iterate)."""
 _ANCHOR_ITERS = 2000  # projected-gradient steps of a non-negative ball's anchor
 _DENSE_NNLS_ENTRIES = 4e6  # ... and, should they fail, dense Lawson-Hanson up to this m·n
 _SHIFT_STEPS = 100  # golden-section steps of the penalty's constant shift (0.618¹⁰⁰ ≈ 1e-21)
+_NONNEG_SPLIT = True
+"""f ≥ 0 (anisotropic, every cell unknown, equality or ball): the stage after the
+relaxation is ``_tv_metric_split.run_nonneg_split`` (its exact data step and the bound
+split ``p = f``) rather than this module's ADMM with ``p = f`` added."""
+_RELAX_CAP = 300
+"""... and the relaxation without f ≥ 0 runs at most this many iterations before it
+(measured at 64² random rays, a ball of σ₀ = 0.01: with the default budget, max_iter / 4
+= 1,250, of which the relaxation used all, 2,330 iterations in all; with 300, 1,430)."""
 _POINT_EVERY = 4
 """Ball / penalty: checks between tries of the point's multiplier while the field's is the
 better one.  Each try is a repair (3-5 ms at 64², 16 ms at 128²): on the noisy benchmark's
@@ -388,8 +399,10 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
         # relaxation is cut short once it is near its optimum (certified gap 5 %) and
         # clearly negative (below -1 % of its peak), where f >= 0 is binding anyway
         # (measured on the demo's 48 x 48 problems: 900-1,250 relaxation iterations saved).
-        solver.nonneg = False
         budget = max(min(max_iter, 50), max_iter // 4)
+        if _NONNEG_SPLIT and metric_split.available_nonneg(solver):
+            budget = min(budget, _RELAX_CAP)
+        solver.nonneg = False
         relaxed = solver.run(x0=x0, max_iter=budget, callback=callback, stop_if_negative=True)
         x_r = relaxed["x"]
         top = float(np.abs(x_r).max(initial=0.0))
@@ -605,8 +618,22 @@ def _nonneg_stages(solver, relaxed, *, max_iter, callback) -> dict:
     solved the restricted problem fast, but its multipliers on those cells are
     not pinned by it and failed to certify the original problem.)
     """
-    rest = solver.run(x0=np.maximum(relaxed["x"], 0.0),
-                      max_iter=max(max_iter - relaxed["n_iter"], 0), callback=callback)
+    left = max(max_iter - relaxed["n_iter"], 0)
+    start = np.maximum(relaxed["x"], 0.0)
+    rest = None
+    if (_NONNEG_SPLIT and metric_split.available_nonneg(solver) and left > 0
+            and np.isfinite(start).all()):
+        n1 = relaxed["n_iter"]
+        shifted = None if callback is None else (lambda k, x: callback(k + n1, x))
+        try:
+            rest = metric_split.run_nonneg_split(
+                solver, dict(relaxed, x=start), max_iter=left, callback=shifted,
+                ask_infeasible=lambda: _no_feasible_point(solver, nonneg=True, early=True),
+                ask_after=_FEASIBILITY_AT)
+        except np.linalg.LinAlgError:
+            rest = None
+    if rest is None:
+        rest = solver.run(x0=start, max_iter=left, callback=callback)
     return _merge(relaxed, rest)
 
 
@@ -962,7 +989,7 @@ class _ADMM:
         # that meets these meets all up to the accepted mismatch (which tol_r allows).
         A, b = self.A_eff, self.b_eff
         support = np.flatnonzero(x_u > 0)
-        for _ in range(5):
+        for _ in range(_SUPPORT_ROUNDS):
             if support.size == 0 or A.shape[0] * support.size > _SUPPORT_MAX_ENTRIES:
                 break
             A_S = sp.csr_array(A[:, support])
@@ -972,11 +999,14 @@ class _ADMM:
                 x_F = _project_affine(A_S, b, v_u[support])
             cand = np.zeros_like(x_u)
             cand[support] = np.maximum(x_F, 0.0)
-            if x_F.min(initial=0.0) >= 0.0:
+            # Cells at rounding level below 0 (seen: -3e-19 with values of order 1) are
+            # clipped, not taken out: the residual check below sees what that changes.
+            tiny = 1e-12 * float(np.abs(x_F).max(initial=0.0))
+            if x_F.min(initial=0.0) >= -tiny:
                 if self.data_residual(cand) <= tol_r:
                     return cand
                 break
-            support = support[x_F > 0]
+            support = support[x_F > tiny]
         return x_u
 
     # --------------------------------------------------------- certificates
