@@ -12,6 +12,7 @@ from __future__ import annotations
 import datetime as _dt
 import importlib.metadata
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Sequence
@@ -132,6 +133,29 @@ def write_report(
         shutil.rmtree(staging, ignore_errors=True)
     write_index(out)
     return md
+
+
+def report_header(md: str | os.PathLike[str]) -> tuple[str | None, str]:
+    """The "Reproduce with" command and the notes of an existing report (None, "" if none).
+
+    ``seethrough report --force`` passes them on, so that regenerating a report from
+    new results keeps how it was made and what its table means.
+    """
+    path = Path(md)
+    if not path.exists():
+        return None, ""
+    text = path.read_text(encoding="utf-8")
+    head = text.split("\n## Summary", 1)[0]
+    command = None
+    found = re.search(r"\nReproduce with:\n\n```bash\n(.*?)\n```\n", head, re.S)
+    if found:
+        command = found.group(1)
+        head = head[found.end():]
+    else:
+        # Without a command the notes follow the "Generated ..." line.
+        gen = re.search(r"\nGenerated [^\n]*\n", head)
+        head = head[gen.end():] if gen else ""
+    return command, head.strip()
 
 
 def _write_report_files(exp: Experiment, df: pd.DataFrame, out: Path, *, command: str | None,

@@ -162,6 +162,15 @@ def test_cli_experiment_and_report(tmp_path, monkeypatch) -> None:
     before = (tmp_path / "reports" / f"{NAME}.md").read_text()
     assert main(report_args) == 2  # an existing report is replaced only with --force
     assert main([*report_args, "--force"]) == 0
+    # A report made with a command and notes keeps both when it is regenerated.
+    df = pd.read_csv(out / RESULTS_NAME)
+    write_report(NAME, df, out_dir=tmp_path / "reports", force=True,
+                 command="seethrough experiment x --jobs 2\nseethrough report x",
+                 notes="What the table means.\n\nA second paragraph.")
+    assert main([*report_args, "--force"]) == 0
+    again = (tmp_path / "reports" / f"{NAME}.md").read_text()
+    assert "```bash\nseethrough experiment x --jobs 2\nseethrough report x\n```" in again
+    assert "What the table means.\n\nA second paragraph.\n\n## Summary" in again
     # A table without the experiment's columns: refused, naming the file; nothing written.
     (out / RESULTS_NAME).write_text("a,b\n1,2\n")
     (tmp_path / "reports" / f"{NAME}.md").write_text(before)

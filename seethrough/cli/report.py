@@ -25,7 +25,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--results-root", default="results",
                    help="folder holding NAME/results.csv (default: results)")
     p.add_argument("--out", default="reports", help="report folder (default: reports)")
-    p.add_argument("--force", action="store_true", help="replace existing reports")
+    p.add_argument("--force", action="store_true",
+                   help="replace existing reports (keeping their command and notes)")
     p.set_defaults(func=run)
 
 
@@ -33,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     import pandas as pd
 
     from experiments import registry
-    from experiments.report import write_report
+    from experiments.report import report_header, write_report
 
     root = Path(args.results_root)
     names = args.names or [n for n in registry.names() if (root / n / "results.csv").exists()]
@@ -51,8 +52,11 @@ def run(args: argparse.Namespace) -> int:
         except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError) as exc:
             msg = f"{path}: not a results table ({exc})"
             raise ValueError(msg) from exc
+        # A report replaced keeps its "Reproduce with" command and its notes.
+        command, notes = report_header(Path(args.out) / f"{name}.md")
         try:
-            md = write_report(name, df, out_dir=args.out, force=args.force)
+            md = write_report(name, df, out_dir=args.out, force=args.force, command=command,
+                              notes=notes)
         except ValueError as exc:
             msg = f"{path}: {exc}"
             raise ValueError(msg) from exc
