@@ -208,10 +208,14 @@ def test_nonneg_metric_step_matches_the_dense_problem(boundary, eps) -> None:
         assert not step.y.any()
 
 
-@pytest.mark.parametrize(("sigma0", "seed"), [(0.0, 2), (0.01, 0), (0.1, 0)])
-def test_nonneg_problems_are_certified_by_the_bound_split_at_the_cvxpy_optimum(sigma0,
-                                                                                seed) -> None:
-    """f ≥ 0, 24² random rays: equality on noiseless data, balls of σ₀ = 0.01 and 0.1.
+@pytest.mark.parametrize(("sigma0", "seed", "norm"), [(0.0, 2, "anisotropic"),
+                                                     (0.01, 0, "anisotropic"),
+                                                     (0.1, 0, "anisotropic"),
+                                                     (0.1, 1, "isotropic")])
+def test_nonneg_problems_are_certified_by_the_bound_split_at_the_cvxpy_optimum(sigma0, seed,
+                                                                                norm) -> None:
+    """f ≥ 0, 24² random rays: equality on noiseless data, balls of σ₀ = 0.01 and 0.1 (and an
+    isotropic one of 0.1).
     The stage with the bound split (and the exact data step) certifies them (in 1,590,
     810 and 420 iterations; the first stage's split v = f ended the first two at
     max_iter = 5,000 with gaps 4.3e-4 and 1.5e-4, and took 1,200 on the third); its
@@ -224,6 +228,7 @@ def test_nonneg_problems_are_certified_by_the_bound_split_at_the_cvxpy_optimum(s
         b = b + sigma0 * np.random.default_rng(seed).standard_normal(b.size)
         kw = {"constraint": "ball", "eps": ball_radius(sigma0, A.shape[0])}
     seen = []
+    kw["norm"] = norm
     out = tv(A, b, grid, nonneg=True, tol=1e-4, max_iter=5000,
              callback=lambda k, x: seen.append(k), **kw)
     assert out.status == OPTIMAL

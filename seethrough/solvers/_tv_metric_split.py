@@ -410,7 +410,10 @@ equality and a tight ball: 0.3, 1 and 3 reached 1e-4 of the optimum in 250-300 r
 
 def available_nonneg(s: Any) -> bool:
     """Whether :func:`run_nonneg_split` applies to the solver state ``s`` (``tv._ADMM``)."""
-    if not s.nonneg or s.isotropic or s.keep.size != s.n or s.A_eff.shape[0] == 0:
+    # Unlike the stage above, for either norm (measured at 64², isotropic, f ≥ 0: balls of
+    # σ₀ = 0.01-0.1 certified in 390-930 iterations against 560-2,360 with p = f added to
+    # the first stage; noiseless equality 5,000 both, 7.1 s against 13.1 s).
+    if not s.nonneg or s.keep.size != s.n or s.A_eff.shape[0] == 0:
         return False
     if s.constraint not in ("equality", "ball") or work(s.A_eff) > _MAX_WORK:
         return False
@@ -484,9 +487,9 @@ class NonnegMetricStep:
 
 def run_nonneg_split(s: Any, first: dict, *, max_iter: int, callback,
                      ask_infeasible: Any = None, ask_after: int = 0) -> dict:
-    """ADMM for f ≥ 0 (equality or ball, anisotropic, every cell unknown) from the result
+    """ADMM for f ≥ 0 (equality or ball, either norm, every cell unknown) from the result
     ``first`` of the relaxation: the blocks are f (with the data set, exactly:
-    :class:`NonnegMetricStep`) and (w, p) with ``w = D f`` (soft thresholding) and
+    :class:`NonnegMetricStep`) and (w, p) with ``w = D f`` (the TV prox) and
     ``p = f`` (clipping at 0), both over-relaxed.
 
     At a fixed point ``Dᵀz + σ u_p + Aᵀ(ρ y) = 0`` with ``z = ρ u`` and ``y`` the f-step's

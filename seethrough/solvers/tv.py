@@ -93,7 +93,7 @@ _ANCHOR_ITERS = 2000  # projected-gradient steps of a non-negative ball's anchor
 _DENSE_NNLS_ENTRIES = 4e6  # ... and, should they fail, dense Lawson-Hanson up to this m·n
 _SHIFT_STEPS = 100  # golden-section steps of the penalty's constant shift (0.618¹⁰⁰ ≈ 1e-21)
 _NONNEG_SPLIT = True
-"""f ≥ 0 (anisotropic, every cell unknown, equality or ball): the stage after the
+"""f ≥ 0 (every cell unknown, equality or ball): the stage after the
 relaxation is ``_tv_metric_split.run_nonneg_split`` (its exact data step and the bound
 split ``p = f``) rather than this module's ADMM with ``p = f`` added."""
 _RELAX_CAP = 300
