@@ -128,6 +128,24 @@ def test_anisotropic_penalty_goes_on_in_the_second_stage_to_the_cvxpy_optimum() 
     assert abs(out.objective - ref.objective) <= 1e-4 * abs(ref.objective)
 
 
+def test_isotropic_penalty_with_a_large_weight_reaches_the_cvxpy_optimum() -> None:
+    """μ = 1e6 on 201 noisy repeated rays (16², Neumann): the first stage alone ended at
+    max_iter = 5,000 with its objective 1.6e-3 above cvxpy's; the second stage, whose data
+    step is exact, certifies the 1e-4 gap in about 400 iterations."""
+    from experiments.random_problems import random_tv_problem
+
+    p = random_tv_problem(4093491831, "penalty")
+    A, b, grid, kw = p["A"], p["b"], p["grid"], p["kwargs"]
+    assert kw["norm"] == "isotropic" and kw["mu"] == 1e6
+    out = tv(A, b, grid, tol=1e-4, max_iter=2000, **kw)
+    assert out.status == OPTIMAL
+    assert out.info["stage"] == "metric split"
+    ref = formulations.tv(A, b, grid, **kw)
+    assert ref.status == "optimal"
+    assert abs(out.objective - ref.objective) <= 1e-4 * abs(ref.objective)
+    assert out.info["lower_bound"] <= ref.objective * (1 + 1e-8)
+
+
 @pytest.mark.parametrize("boundary", ["periodic", "neumann"])
 @pytest.mark.parametrize("eps", [0.05, 0.5, 50.0])
 def test_ball_metric_projection_matches_cvxpy(boundary, eps) -> None:

@@ -1,8 +1,8 @@
 """Second stage of the fast TV solver: ADMM with the data step exact in the metric of D.
 
 Private helper of :mod:`seethrough.solvers.tv`.  For the anisotropic
-equality (Eq. 17), ball and penalty problems, with every cell unknown and no
-bound, ``min TV(w)`` (+ ``(μ/2)‖Af − b‖²``) subject to ``w = D f`` (and
+equality (Eq. 17), ball and penalty problems and the isotropic penalty, with every
+cell unknown and no bound, ``min TV(w)`` (+ ``(μ/2)‖Af − b‖²``) subject to ``w = D f`` (and
 ``A f = b`` or ``‖A f − b‖ ≤ eps``) is split into two blocks only:
 
 * the f-step ``f = argmin ‖D f − g‖²`` over ``{A f = b}`` (``g = w − u``) is
@@ -15,7 +15,8 @@ bound, ``min TV(w)`` (+ ``(μ/2)‖Af − b‖²``) subject to ``w = D f`` (and
   fixed in this stage, so the factor is made once); for the ball, the same
   with the shift δ at which ‖A f − b‖ = eps (a scalar search on M's
   eigendecomposition, :class:`BallMetricProjector`);
-* the w-step is the TV prox (soft thresholding), with over-relaxation.
+* the w-step is the TV prox (soft thresholding, or its group form for the isotropic
+  norm), with over-relaxation.
 
 The first stage (:meth:`seethrough.solvers.tv._ADMM.run`) splits the data
 set off as well (``v = f``), which keeps its f-step an FFT solve and its
@@ -74,9 +75,17 @@ iterations at relaxation 1.6, η = 1 and 4 in 1,250-1,700, the average restarted
 two in 1,500-1,850)."""
 _RHO = 10.0
 """ρ times the map's amplitude (measured at 64² random: 10-20 certified first; 5 and 40 took
-up to 1.3-1.7 times as many iterations).  The isotropic norm is not given this stage: at
-64² random it took 260-480 iterations after the first stage's 100, against 390-740 for the
-first stage alone, but the solves took 0.33-0.53 s against 0.22-0.47 s."""
+up to 1.3-1.7 times as many iterations).  The isotropic norm is given this stage for the
+penalty only, up to ``_MAX_WORK``.  Measured at tol 1e-4 on the noisy benchmark's data
+(σ₀ = 0.1, μ = 1/σ₀², two draws, second of two runs): isotropic penalty at 64² 230-470
+iterations against 450-820, 0.36-0.55 s against 0.37-0.64 s; at 32² 220-320 against
+300-490, 0.10-0.19 s against 0.10-0.20 s; at 128² 320-560 against 820-930 but 4.3-5.7 s
+against 4.1-4.7 s (the setup), so not there.  With μ = 1e6 on 201 noisy repeated rays
+(16², ``tv_random_problems`` seed 4093491831) the first stage ended at max_iter = 5,000 with
+its objective 1.6e-3 above cvxpy's; this stage certified 1e-4 in 400 iterations.  Isotropic
+equality at 64² random took 260-480 iterations after the first stage's 100, against 390-740
+for the first stage alone, but 0.33-0.53 s against 0.22-0.47 s; the isotropic ball 180-550
+against 240-750, 0.09-0.63 s against 0.08-0.54 s (slower on 6 of 8)."""
 
 
 _SPARSE_CHECKS = 0.1
@@ -294,9 +303,12 @@ def ball_shift(eig, rh, lh, eps, delta0):  # pragma: no cover - compiled
 
 def available(s: Any) -> bool:
     """Whether the solver state ``s`` (``tv._ADMM``) admits this stage."""
-    if s.nonneg or s.isotropic or s.keep.size != s.n or s.A_eff.shape[0] == 0:
+    if s.nonneg or s.keep.size != s.n or s.A_eff.shape[0] == 0:
         return False
-    if work(s.A_eff) > (_MAX_WORK_PENALTY if s.constraint == "penalty" else _MAX_WORK):
+    if s.isotropic and s.constraint != "penalty":
+        return False
+    cap = _MAX_WORK_PENALTY if s.constraint == "penalty" and not s.isotropic else _MAX_WORK
+    if work(s.A_eff) > cap:
         return False
     if s.constraint == "equality":
         return getattr(s.proj, "gram", None) is not None

@@ -81,8 +81,9 @@ _FEASIBILITY_AT = 300
 (:func:`_no_feasible_point`): infeasible data used to run all ``max_iter`` iterations first
 (5,000 iterations, 0.4-4 s on 8 × 8 and 32 × 32 problems)."""
 _SPLIT_AFTER = 100
-"""Iterations of the first stage before the second (anisotropic, every cell unknown, no
-bound; see :func:`_two_stages`).  Coordinated equality data certify within 10-20."""
+"""Iterations of the first stage before the second (anisotropic or isotropic penalty, every
+cell unknown, no bound; see :func:`_two_stages`).  Coordinated equality data certify
+within 10-20."""
 _SETTLED_GAP = 0.05  # nonneg: the relaxation is near its optimum ...
 _BINDING = 1e-2  # ... and f >= 0 binds: stop it and go on with the bound
 _SUPPORT_MAX_ENTRIES = 5e7  # dense A_F of the support point: at most 400 MB
@@ -274,8 +275,9 @@ def tv(
     continues from it with the split ``p = f ≥ 0``.  Dense linear algebra
     runs on one BLAS thread (see ``_blas``).
 
-    **Second stage.**  The anisotropic problems with every cell unknown and
-    no bound continue, when the first 100 iterations have not certified them
+    **Second stage.**  The anisotropic problems and the isotropic penalty
+    (up to ``nnz(A) · m ≤ 3e8``) with every cell unknown and no bound
+    continue, when the first 100 iterations have not certified them
     and a feasible point is held, with two-block ADMM whose data step is exact
     in the metric of D (``f = argmin ‖Df − g‖²`` over ``{Af = b}``, the ball,
     or with the penalty added, through ``A L⁺ Aᵀ`` formed once;
@@ -293,7 +295,9 @@ def tv(
     (``_tv_metric_split.next_certificate``): random equality data then
     certified in 1,040-1,110 iterations instead of 1,200-1,320, the ball in
     410 instead of 540, and 32² random equality data in 1,320-1,640 instead
-    of 2,040-2,180.  ``info["stage"]`` is then ``"metric split"``.
+    of 2,040-2,180; the isotropic penalty at 64² in 230-470 iterations
+    against 450-820 (0.36-0.55 s against 0.37-0.64 s).  ``info["stage"]`` is
+    then ``"metric split"``.
 
     **Support identification and polishing.**  Every 10 iterations (backing
     off geometrically), the differences that ADMM's shrinkage sets to zero
@@ -583,7 +587,7 @@ def _merge(first: dict, second: dict) -> dict:
 def _two_stages(solver, *, x0, max_iter, callback) -> dict:
     """The ADMM of :meth:`_ADMM.run`, then, if it has not certified after
     ``_SPLIT_AFTER`` iterations, the two-block ADMM of ``_tv_metric_split``
-    (anisotropic, every cell unknown, no bound).
+    (anisotropic or isotropic penalty, every cell unknown, no bound).
 
     The first stage certifies coordinated rays within 10-20 iterations (its
     setup is a sparse Gram matrix); the second, whose setup forms
