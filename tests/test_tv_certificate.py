@@ -322,3 +322,24 @@ def test_constant_shift_is_the_best_constant_by_a_dense_scan(seed) -> None:
     if nonneg:
         scan = scan[scan >= -x_u.min()]
     assert best <= min(objective(t) for t in scan) + 1e-9 * abs(best)
+
+
+def test_an_optimum_of_zero_certifies_through_the_zero_multiplier() -> None:
+    """A 4 × 4 isotropic ball of radius 7e4 around data of 1e6 (two rays): a constant map
+    is inside it, so cvxpy's optimum is 0.  ADMM reaches TV ≈ 1e-9 at once, but its
+    multipliers' bounds cancel badly (the best was −150): the run ended at max_iter =
+    5,000 with a "gap" of 1e5.  The multiplier 0 (P ≥ 0) certifies it."""
+    import formulations
+    from experiments.random_problems import random_tv_problem
+    from seethrough.solvers import tv
+
+    p = random_tv_problem(1318527183, "ball")
+    A, b, grid, kw = p["A"], p["b"], p["grid"], p["kwargs"]
+    ref = formulations.tv(A, b, grid, **kw)
+    assert ref.status == "optimal" and abs(ref.objective) <= 1e-6
+    out = tv(A, b, grid, tol=1e-6, max_iter=2000, **kw)
+    assert out.status == "optimal"
+    assert out.info["lower_bound"] == 0.0
+    assert not np.any(out.info["y"])
+    assert 0.0 <= out.objective <= 1e-8  # the data are 1e5-1e6
+    assert np.linalg.norm(A @ out.x.ravel() - b) <= kw["eps"] * (1 + 1e-6)

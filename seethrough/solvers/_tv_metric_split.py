@@ -327,7 +327,7 @@ def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
     f = first["x"]
     best = {"x": f, "obj": s.objective(f), "lb": first["lower_bound"],
             "polished": first["info"]["polished"], "y": first["y_scaled"], "z": first["z"]}
-    best["gap"] = max(best["obj"] - best["lb"], 0.0) / s.gap_scale(best["obj"])
+    best["gap"] = s.relative_gap(best["obj"], best["lb"])
     rho = _RHO / max(float(np.abs(f).max(initial=0.0)), 1e-12)
     if s.constraint == "ball":
         proj = BallMetricProjector(s.A_eff, s.b_eff, s.lap, eps=s.eps)
@@ -403,11 +403,10 @@ def _stage_result(s: Any, first: dict, best: dict, *, n_iter: int, converged: bo
     """A stage's result dict, like ``tv._ADMM.run``'s, from its best point and bound."""
     x = best["x"]
     out_info = dict(first["info"])
-    out_info.update(gap=best["gap"],
-                    lower_bound=best["lb"] if math.isfinite(best["lb"]) else math.nan,
+    lower, y_out = s.reported_bound(best["lb"], best["y"])
+    out_info.update(gap=best["gap"], lower_bound=lower,
                     residual=s.data_residual(x.ravel()[s.keep]) * s.a_scale,
-                    polished=best["polished"],
-                    y=None if best["y"] is None else s._y_original(best["y"]), **info)
+                    polished=best["polished"], y=y_out, **info)
     return {"x": x, "objective": s.objective(x), "n_iter": n_iter, "converged": converged,
             "gap": best["gap"], "history": pd.DataFrame(hist), "info": out_info,
             "z": best.get("z"), "y_scaled": best["y"], "lower_bound": best["lb"]}
@@ -525,8 +524,8 @@ def run_nonneg_split(s: Any, first: dict, *, max_iter: int, callback,
     best = {"x": f, "obj": s.objective(f) if s.feasible(f) else math.inf,
             "lb": first["lower_bound"], "polished": first["info"]["polished"],
             "y": first["y_scaled"], "z": first["z"]}
-    best["gap"] = (max(best["obj"] - best["lb"], 0.0) / s.gap_scale(best["obj"])
-                   if math.isfinite(best["obj"]) else math.inf)
+    best["gap"] = (s.relative_gap(best["obj"], best["lb"]) if math.isfinite(best["obj"])
+                   else math.inf)
     rho = _RHO / max(float(np.abs(f).max(initial=0.0)), 1e-12)
     sigma = _KAPPA * rho
     proj = NonnegMetricStep(s.A_eff, s.b_eff, s.lap, kappa=_KAPPA,

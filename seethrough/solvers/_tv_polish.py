@@ -294,9 +294,9 @@ def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
         lb_i, yy_i = s.lower_bound(zc, y, x_u, repairer=rep, n_project=20, objective=obj)
         if lb_i > lb:
             lb, yy, zz = lb_i, yy_i, s._last_z
-        gap_seen[0] = max(obj - lb, 0.0) / s.gap_scale(obj)
-        if obj - lb <= s.tol * s.gap_scale(obj):
+        gap_seen[0] = s.relative_gap(obj, lb)
+        if gap_seen[0] <= s.tol:
             break
-    gap = max(obj - lb, 0.0) / s.gap_scale(obj)
+    gap = s.relative_gap(obj, lb)
     return {"x": x, "objective": obj, "lower_bound": lb, "y": yy, "z": zz, "regions": K,
             "gap": gap}

@@ -326,7 +326,8 @@ def tv(
     relative duality gap, with an absolute floor a billionth of the starting
     point's objective P(x⁰) so that an optimum of 0 (a constant map that fits
     the data) can be certified (the dual objective is maximised in closed form over the
-    part of y that empty / dependent rays leave free).  What is left of the
+    part of y that empty / dependent rays leave free; and D is at least 0, the value
+    of the multiplier 0, since P ≥ 0).  What is left of the
     dual equality after the correction (a face's edges cannot always carry
     it) is charged by weak duality with a residual r, P(f*) ≥ D(y) + rᵀf*,
     through a bound on the optimum's values that its TV gives (``c·P(x)``
@@ -421,7 +422,7 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
             relaxed["objective"] = solver.objective(x_c) if feasible else math.nan
             # The relaxation's lower bound is one for the problem with f >= 0 as well.
             lb = relaxed["info"]["lower_bound"]
-            gap = (max(relaxed["objective"] - lb, 0.0) / solver.gap_scale(relaxed["objective"])
+            gap = (solver.relative_gap(relaxed["objective"], lb)
                    if feasible and math.isfinite(lb) else math.inf)
             relaxed["gap"] = relaxed["info"]["gap"] = gap
             result = relaxed
@@ -1377,12 +1378,13 @@ class _ADMM:
             x = self.primal_candidate(v) if breakdown is None else np.full(self.shape, np.nan)
         objective = self.objective(x)
         x_u = x.ravel()[keep]
+        lower, y_out = self.reported_bound(best["lb"], best["y"])
         info = {
             "gap": best["gap"],
-            "lower_bound": best["lb"] if math.isfinite(best["lb"]) else math.nan,
+            "lower_bound": lower,
+            "y": y_out,
             "residual": self.data_residual(x_u) * self.a_scale,
             "polished": best["polished"],
-            "y": None if best["y"] is None else self._y_original(best["y"]),
             "dropped_rows": int(getattr(self.proj, "n_dropped", 0)),
             "pivoted_factor": bool(getattr(self.proj, "pivoted", False)),
             "rho": rho,
@@ -1453,8 +1455,24 @@ class _ADMM:
             best["y"] = y
             best["z"] = z
         best["lb"] = lb_best
-        best["gap"] = max(best["obj"] - best["lb"], 0.0) / self.gap_scale(best["obj"])
+        best["gap"] = self.relative_gap(best["obj"], best["lb"])
 
     def gap_scale(self, objective: float) -> float:
         """Denominator of the relative gap: max(|P(x)|, 1e-9 P(x⁰), 1e-12)."""
         return max(abs(objective), self._gap_floor, 1e-12)
+
+    def relative_gap(self, objective: float, lower_bound: float) -> float:
+        """(P(x) − max(D, 0)) / :meth:`gap_scale`: P ≥ 0, so the multiplier 0 (value 0) is
+        a bound too.  It certifies rounding-level optima of 0 whose other bounds cancel
+        badly (measured: a 4 × 4 ball of radius 7e4 around data of 1e6, TV 1.6e-10 at a
+        constant map, ended at max_iter = 5,000 with the best other bound −150)."""
+        return max(objective - max(lower_bound, 0.0), 0.0) / self.gap_scale(objective)
+
+    def reported_bound(self, lower_bound: float, y: np.ndarray | None) -> tuple[float, Any]:
+        """``info["lower_bound"]`` and ``info["y"]`` (in the units of b) of a bound held
+        internally (negative ones are replaced by 0 and the multiplier 0)."""
+        if not math.isfinite(lower_bound):
+            return math.nan, None if y is None else self._y_original(y)
+        if lower_bound < 0.0:
+            return 0.0, None if y is None else np.zeros_like(self._y_original(y))
+        return lower_bound, None if y is None else self._y_original(y)
