@@ -26,6 +26,12 @@ formulations = pytest.importorskip("formulations")
 tv_module = importlib.import_module("seethrough.solvers.tv")
 
 
+@pytest.fixture(autouse=True)
+def _without_the_lp_stage(monkeypatch):
+    """The small anisotropic equality problems here would go to HiGHS (``_tv_lp``)."""
+    monkeypatch.setattr(tv_module, "_LP_VERTEX", False)
+
+
 @pytest.mark.parametrize("boundary", ["periodic", "neumann"])
 def test_metric_projection_solves_the_kkt_system(boundary) -> None:
     """f = argmin ‖Df − g‖² s.t. Af = b against a dense solve of its KKT system."""

@@ -378,7 +378,7 @@ def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
             callback(it, f.copy())
         if converged:
             break
-    return _stage_result(s, first, best, n_iter=it, converged=converged, hist=hist,
+    return stage_result(s, first, best, n_iter=it, converged=converged, hist=hist,
                          rho=rho, breakdown=breakdown, stage="metric split")
 
 
@@ -398,7 +398,7 @@ def _record(hist: dict, it: int, objective: float, r_pri: float, r_dual: float,
         hist[key].append(value)
 
 
-def _stage_result(s: Any, first: dict, best: dict, *, n_iter: int, converged: bool,
+def stage_result(s: Any, first: dict, best: dict, *, n_iter: int, converged: bool,
                   hist: dict, **info: Any) -> dict:
     """A stage's result dict, like ``tv._ADMM.run``'s, from its best point and bound."""
     x = best["x"]
@@ -581,6 +581,6 @@ def run_nonneg_split(s: Any, first: dict, *, max_iter: int, callback,
             callback(it, f.copy())
         if converged or infeasible:
             break
-    return _stage_result(s, first, best, n_iter=it, converged=converged, hist=hist,
+    return stage_result(s, first, best, n_iter=it, converged=converged, hist=hist,
                          rho=rho, breakdown=breakdown, stage="nonneg metric split",
                          infeasible=infeasible or None)

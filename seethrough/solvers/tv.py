@@ -45,6 +45,7 @@ from seethrough.solution import (
     Solution,
     warn_not_converged,
 )
+from seethrough.solvers import _tv_lp as tv_lp
 from seethrough.solvers import _tv_metric_split as metric_split
 from seethrough.solvers._blas import single_thread_blas
 from seethrough.solvers._tv_certificate import Repairer, certify, dual_value
@@ -97,6 +98,10 @@ _NONNEG_SPLIT = True
 """f ≥ 0 (every cell unknown, equality or ball): the stage after the
 relaxation is ``_tv_metric_split.run_nonneg_split`` (its exact data step and the bound
 split ``p = f``) rather than this module's ADMM with ``p = f`` added."""
+_LP_VERTEX = True
+"""Anisotropic equality problems of at most ``_tv_lp.MAX_CELLS`` unknown cells that the
+first 100 iterations (or, with f ≥ 0, the relaxation) have not certified go to HiGHS's
+LP solver, whose point and duals are certified here (``_tv_lp``)."""
 _RELAX_CAP = 300
 """... and the relaxation without f ≥ 0 runs at most this many iterations before it
 (measured at 64² random rays, a ball of σ₀ = 0.01: with the default budget, max_iter / 4
@@ -298,6 +303,15 @@ def tv(
     of 2,040-2,180; the isotropic penalty at 64² in 230-470 iterations
     against 450-820 (0.36-0.55 s against 0.37-0.64 s).  ``info["stage"]`` is
     then ``"metric split"``.
+
+    **Small LPs.**  Anisotropic equality problems of at most
+    ``_tv_lp.MAX_CELLS`` unknown cells that the first 100 iterations (or,
+    with ``nonneg``, the relaxation) have not certified are solved as the LP
+    they are by HiGHS (interior point with crossover, ``scipy.optimize.linprog``);
+    its point is projected onto ``A f = b`` and its duals are certified here
+    like ADMM's (``info["stage"] == "lp vertex"``); if HiGHS fails or its
+    point does not certify, ADMM goes on.  Random rays at 15 %, tol 1e-4:
+    32² in 0.28-0.29 s against 0.77-0.91 s for the ADMM stages.
 
     **Support identification and polishing.**  Every 10 iterations (backing
     off geometrically), the differences that ADMM's shrinkage sets to zero
@@ -576,6 +590,11 @@ def _no_feasible_point(solver: _ADMM, *, nonneg: bool, early: bool = False) -> s
     return None
 
 
+def _shifted(callback, n1: int):
+    """``callback`` with its iteration counted after ``n1`` earlier ones (or None)."""
+    return None if callback is None else (lambda k, x: callback(k + n1, x))
+
+
 def _merge(first: dict, second: dict) -> dict:
     """``second`` continued after ``first``: iterations and histories added up."""
     h2 = second["history"].copy()
@@ -594,11 +613,19 @@ def _two_stages(solver, *, x0, max_iter, callback) -> dict:
     setup is a sparse Gram matrix); the second, whose setup forms
     ``A L⁺ Aᵀ``, is the faster one on random rays (see that module).
     """
-    if not (metric_split.available(solver) and max_iter > _SPLIT_AFTER):
+    lp = _LP_VERTEX and tv_lp.available(solver)
+    if not ((lp or metric_split.available(solver)) and max_iter > _SPLIT_AFTER):
         return solver.run(x0=x0, max_iter=max_iter, callback=callback)
     first = solver.run(x0=x0, max_iter=_SPLIT_AFTER, callback=callback)
     if first["converged"] or first["info"]["breakdown"] is not None:
         return first
+    if lp:
+        vertex = tv_lp.solve_vertex(solver, first)
+        if vertex is not None and vertex["converged"]:
+            return _merge(first, vertex)
+        if not metric_split.available(solver):
+            return _merge(first, solver.run(x0=first["x"], max_iter=max_iter - first["n_iter"],
+                                            callback=_shifted(callback, first["n_iter"])))
     n1 = first["n_iter"]
     shifted = None if callback is None else (lambda k, x: callback(k + n1, x))
     second = None
@@ -626,6 +653,10 @@ def _nonneg_stages(solver, relaxed, *, max_iter, callback) -> dict:
     left = max(max_iter - relaxed["n_iter"], 0)
     start = np.maximum(relaxed["x"], 0.0)
     rest = None
+    if _LP_VERTEX and tv_lp.available(solver) and left > 0:
+        vertex = tv_lp.solve_vertex(solver, relaxed)
+        if vertex is not None and vertex["converged"]:
+            return _merge(relaxed, vertex)
     if (_NONNEG_SPLIT and metric_split.available_nonneg(solver) and left > 0
             and np.isfinite(start).all()):
         n1 = relaxed["n_iter"]

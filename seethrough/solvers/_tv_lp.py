@@ -1,0 +1,105 @@
+"""Small anisotropic equality problems as a linear programme (HiGHS), certified here.
+
+Private helper of :mod:`seethrough.solvers.tv`.  Anisotropic TV with the equality
+constraint (Eq. 17) is the LP ``min 1ᵀ(p + q)`` subject to ``D f − p + q = 0``,
+``A f = b``, ``p, q ≥ 0`` (and ``f ≥ 0`` with ``nonneg``), over the unknown cells.
+On random rays its optimum is a vertex with as many regions as A has independent
+rows, which ADMM approaches slowly (see ``_tv_metric_split``).  For small maps an
+interior point method with crossover to that vertex is faster: HiGHS (Huangfu & Hall,
+"Parallelizing the dual revised simplex method", Math. Prog. Comp. 2018; its IPM,
+Galabova & Hall 2020) through ``scipy.optimize.linprog``.  Measured on random rays at
+15 % with tol 1e-4, HiGHS's IPM against the solver's ADMM stages (the same run):
+16², 0.030-0.031 s against 0.20-0.28 s; 24², 0.088-0.093 s against 0.19-0.26 s;
+32², 0.23-0.24 s against 0.77-0.91 s; 48², 1.6-1.9 s against 0.34-0.70 s; hence
+``MAX_CELLS``.
+
+HiGHS's answer is not taken on trust: its point is projected onto ``A f = b`` by the
+solver's own projector and its duals (``z`` of the difference rows, ``y`` of the rays)
+go through the solver's certificate (:meth:`seethrough.solvers.tv._ADMM.lower_bound`),
+like any ADMM multiplier.  When HiGHS fails or its point does not certify, the
+solver goes on as without this stage.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import linprog
+
+from seethrough.operators import difference_matrix
+from seethrough.solvers._tv_metric_split import stage_result
+
+MAX_CELLS = 1600
+"""Largest number of unknown cells handed to HiGHS (40²; see the module docstring:
+faster than ADMM up to 32², slower at 48²)."""
+_CERTIFY_PROJECTIONS = 10
+
+
+def available(s: Any) -> bool:
+    """Whether the solver state ``s`` (``tv._ADMM``) is a small anisotropic equality."""
+    return (s.constraint == "equality" and not s.isotropic and 0 < s.keep.size <= MAX_CELLS
+            and s.A_eff.shape[0] > 0)
+
+
+def difference_operator(shape: tuple[int, int], periodic: bool) -> sp.csr_array:
+    """D of Eq. 16 as a sparse (2n, n) matrix, rows in the order of ``grad(f).ravel()``
+    (horizontal differences first; cells in row-major order)."""
+    ny, nx = shape
+    boundary = "periodic" if periodic else "neumann"
+    dh = sp.kron(sp.identity(ny), difference_matrix(nx, boundary))
+    dv = sp.kron(difference_matrix(ny, boundary), sp.identity(nx))
+    return sp.csr_array(sp.vstack([dh, dv]))
+
+
+def solve_vertex(s: Any, first: dict) -> dict | None:
+    """The LP's optimum for the solver state ``s`` after the ADMM result ``first``.
+
+    Returns a result dict like ``tv._ADMM.run``'s (no iterations; ``info["stage"]`` is
+    ``"lp vertex"``, ``info["lp_seconds"]`` HiGHS's time) holding the better of
+    ``first``'s point and HiGHS's, or None when HiGHS does not return an optimum.
+    """
+    t0 = time.perf_counter()
+    D = difference_operator(s.shape, s.periodic)[:, s.keep]
+    D = sp.csr_array(D)
+    edges = np.flatnonzero(np.diff(D.indptr) > 0)  # rows with an unknown cell
+    De = sp.csr_array(D[edges])
+    A = sp.csr_array(s.A_eff)
+    n, e, m = A.shape[1], edges.size, A.shape[0]
+    eye = sp.identity(e, format="csr")
+    a_eq = sp.vstack([sp.hstack([De, -eye, eye]),
+                      sp.hstack([A, sp.csr_array((m, 2 * e))])]).tocsc()
+    b_eq = np.concatenate([np.zeros(e), s.b_eff])
+    cost = np.concatenate([np.zeros(n), np.ones(2 * e)])
+    low = 0.0 if s.nonneg else None
+    bounds = [(low, None)] * n + [(0.0, None)] * (2 * e)
+    res = linprog(cost, A_eq=a_eq, b_eq=b_eq, bounds=bounds, method="highs-ipm")
+    seconds = time.perf_counter() - t0
+    if res.status != 0 or res.x is None or res.eqlin is None:
+        return None
+    # linprog's marginals ν satisfy c − A_eqᵀν ≥ 0: for f, Dᵀν_D + Aᵀν_A = 0 (or ≤ 0 with
+    # f ≥ 0), and |ν_D| ≤ 1 from p and q.  The certificate's pair has Dᵀz = Aᵀy.
+    nu = np.asarray(res.eqlin.marginals, dtype=float)
+    z = np.zeros(2 * s.n)
+    z[edges] = -nu[:e]
+    z = z.reshape(2, *s.shape)
+    y = nu[e:]
+    x = s.primal_candidate(s.embed(np.asarray(res.x[:n], dtype=float)))
+    if not (np.isfinite(x).all() and s.feasible(x)):
+        return None
+    x_first = first["x"]
+    held = bool(np.isfinite(x_first).all() and s.feasible(x_first))
+    best = {"x": x_first, "obj": s.objective(x_first) if held else math.inf,
+            "lb": first["lower_bound"], "polished": first["info"]["polished"],
+            "y": first["y_scaled"], "z": first["z"]}
+    obj = s.objective(x)
+    lb, yy = s.lower_bound(z, y, x.ravel()[s.keep], n_project=_CERTIFY_PROJECTIONS,
+                           objective=obj)
+    s._update_best(best, x, obj, lb, yy, polished=False, z=s._last_z)
+    hist = {k: [] for k in ("iteration", "objective", "primal_residual", "dual_residual",
+                            "rho", "gap")}
+    return stage_result(s, first, best, n_iter=0, converged=best["gap"] <= s.tol, hist=hist,
+                        stage="lp vertex", lp_seconds=seconds)
