@@ -8,10 +8,15 @@ rows, which ADMM approaches slowly (see ``_tv_metric_split``).  For small maps a
 interior point method with crossover to that vertex is faster: HiGHS (Huangfu & Hall,
 "Parallelizing the dual revised simplex method", Math. Prog. Comp. 2018; its IPM,
 Galabova & Hall 2020) through ``scipy.optimize.linprog``.  Measured on random rays at
-15 % with tol 1e-4, HiGHS's IPM against the solver's ADMM stages (the same run):
-16², 0.030-0.031 s against 0.20-0.28 s; 24², 0.088-0.093 s against 0.19-0.26 s;
-32², 0.23-0.24 s against 0.77-0.91 s; 48², 1.6-1.9 s against 0.34-0.70 s; hence
-``MAX_CELLS``.
+15 % with tol 1e-4, whole solves with this stage (the first 100 ADMM iterations, then
+HiGHS's IPM) against the ADMM stages alone, interleaved in one process on a quiet
+machine (second of two runs, two draws): 12² 0.04 s against 0.12-0.33 s; 16² 0.06 s
+against 0.18-0.21 s; 20² 0.08-0.09 s against 0.25-0.33 s; 24² 0.12 s against
+0.19-0.26 s; 28² 0.17-0.18 s against 0.26-0.35 s; 32² 0.25-0.26 s against 0.30-0.33 s;
+36² 0.40-0.42 s against 0.27-0.30 s; 40² 0.68-0.77 s against 0.38-0.51 s; hence
+``MAX_CELLS``.  (With another job on the second core the ADMM stages slow down more:
+32² took 0.77-0.91 s then.)  Coordinated rays certify within the first 100 iterations
+and never reach this stage.
 
 HiGHS's answer is not taken on trust: its point is projected onto ``A f = b`` by the
 solver's own projector and its duals (``z`` of the difference rows, ``y`` of the rays)
@@ -33,9 +38,9 @@ from scipy.optimize import linprog
 from seethrough.operators import difference_matrix
 from seethrough.solvers._tv_metric_split import stage_result
 
-MAX_CELLS = 1600
-"""Largest number of unknown cells handed to HiGHS (40²; see the module docstring:
-faster than ADMM up to 32², slower at 48²)."""
+MAX_CELLS = 1024
+"""Largest number of unknown cells handed to HiGHS (32²; see the module docstring:
+faster than ADMM up to 32², slower from 36²)."""
 _CERTIFY_PROJECTIONS = 10
 
 

@@ -310,8 +310,9 @@ def tv(
     they are by HiGHS (interior point with crossover, ``scipy.optimize.linprog``);
     its point is projected onto ``A f = b`` and its duals are certified here
     like ADMM's (``info["stage"] == "lp vertex"``); if HiGHS fails or its
-    point does not certify, ADMM goes on.  Random rays at 15 %, tol 1e-4:
-    32² in 0.28-0.29 s against 0.77-0.91 s for the ADMM stages.
+    point does not certify, ADMM goes on.  Random rays at 15 %, tol 1e-4,
+    quiet machine: 16² in 0.06 s against 0.18-0.21 s for the ADMM stages, 32²
+    in 0.25-0.26 s against 0.30-0.33 s, at the exact vertex.
 
     **Support identification and polishing.**  Every 10 iterations (backing
     off geometrically), the differences that ADMM's shrinkage sets to zero
