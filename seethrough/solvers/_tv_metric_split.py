@@ -379,7 +379,7 @@ def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
         if converged:
             break
     return stage_result(s, first, best, n_iter=it, converged=converged, hist=hist,
-                         rho=rho, breakdown=breakdown, stage="metric split")
+                        rho=rho, breakdown=breakdown, stage="metric split")
 
 
 def _average(avg: np.ndarray, value: np.ndarray, it: int) -> None:
@@ -399,7 +399,7 @@ def _record(hist: dict, it: int, objective: float, r_pri: float, r_dual: float,
 
 
 def stage_result(s: Any, first: dict, best: dict, *, n_iter: int, converged: bool,
-                  hist: dict, **info: Any) -> dict:
+                 hist: dict, **info: Any) -> dict:
     """A stage's result dict, like ``tv._ADMM.run``'s, from its best point and bound."""
     x = best["x"]
     out_info = dict(first["info"])
@@ -582,5 +582,5 @@ def run_nonneg_split(s: Any, first: dict, *, max_iter: int, callback,
         if converged or infeasible:
             break
     return stage_result(s, first, best, n_iter=it, converged=converged, hist=hist,
-                         rho=rho, breakdown=breakdown, stage="nonneg metric split",
-                         infeasible=infeasible or None)
+                        rho=rho, breakdown=breakdown, stage="nonneg metric split",
+                        infeasible=infeasible or None)

@@ -628,7 +628,7 @@ def _two_stages(solver, *, x0, max_iter, callback) -> dict:
             return _merge(first, solver.run(x0=first["x"], max_iter=max_iter - first["n_iter"],
                                             callback=_shifted(callback, first["n_iter"])))
     n1 = first["n_iter"]
-    shifted = None if callback is None else (lambda k, x: callback(k + n1, x))
+    shifted = _shifted(callback, n1)
     second = None
     if solver.feasible(first["x"]):
         # (A ball with no feasible point yet stays with the first stage, which asks
@@ -661,7 +661,7 @@ def _nonneg_stages(solver, relaxed, *, max_iter, callback) -> dict:
     if (_NONNEG_SPLIT and metric_split.available_nonneg(solver) and left > 0
             and np.isfinite(start).all()):
         n1 = relaxed["n_iter"]
-        shifted = None if callback is None else (lambda k, x: callback(k + n1, x))
+        shifted = _shifted(callback, n1)
         try:
             rest = metric_split.run_nonneg_split(
                 solver, dict(relaxed, x=start), max_iter=left, callback=shifted,
