@@ -23,6 +23,32 @@ def dense_difference(shape: tuple[int, int], periodic: bool) -> np.ndarray:
     return np.stack([grad(e.reshape(shape), periodic).ravel() for e in np.eye(n)], axis=1)
 
 
+def random_fig13_instance(size: int, seed: int):
+    """The fig13 map on ``size²`` unit cells, 15 % random rays from one position per boundary
+    cell, and its noiseless data: ``(grid, A, b)``."""
+    from seethrough import Grid
+    from seethrough.maps import builtin_map
+    from seethrough.rays import ray_matrix
+    from seethrough.sampling import sample, square_route
+
+    grid = Grid((size, size))
+    route = square_route(grid, n_positions=4 * size)
+    tx, rx = sample(grid, "random", rate=15.0, seed=seed, route=route)
+    A = ray_matrix(grid, tx, rx)
+    return grid, A, A @ builtin_map("fig13", (size, size)).astype(float).ravel()
+
+
+def assert_at_cvxpy_optimum(out, A, b, grid, kw: dict, *, rtol: float) -> None:
+    """``out`` (a fast TV solution) is within ``rtol`` of cvxpy's certified optimum of the
+    same problem, and its certified lower bound is not above it."""
+    import formulations
+
+    ref = formulations.tv(A, b, grid, **kw)
+    assert ref.status == "optimal"
+    assert abs(out.objective - ref.objective) <= rtol * abs(ref.objective)
+    assert out.info["lower_bound"] <= ref.objective * (1 + 1e-8)
+
+
 def pytest_addoption(parser: pytest.Parser) -> None:
     parser.addoption(
         "--full", action="store_true", default=False, help="run slow cases at full size"

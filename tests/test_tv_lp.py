@@ -7,33 +7,28 @@ import importlib
 import numpy as np
 import pytest
 
-from seethrough import Grid
 from seethrough.maps import builtin_map
-from seethrough.rays import ray_matrix
-from seethrough.sampling import sample, square_route
 from seethrough.solution import OPTIMAL
 from seethrough.solvers import tv
-from seethrough.solvers._tv_lp import difference_operator
-from tests.conftest import dense_difference
+from seethrough.solvers._tv_certificate import edge_matrix
+from tests.conftest import assert_at_cvxpy_optimum, dense_difference, random_fig13_instance
 
 formulations = pytest.importorskip("formulations")
 tv_module = importlib.import_module("seethrough.solvers.tv")
 lp_module = importlib.import_module("seethrough.solvers._tv_lp")
 
 
-def _random_instance(size: int, seed: int):
-    grid = Grid((size, size))
-    route = square_route(grid, n_positions=4 * size)
-    tx, rx = sample(grid, "random", rate=15.0, seed=seed, route=route)
-    A = ray_matrix(grid, tx, rx)
-    return grid, A, A @ builtin_map("fig13", (size, size)).astype(float).ravel()
-
-
 @pytest.mark.parametrize("periodic", [True, False])
 @pytest.mark.parametrize("shape", [(3, 5), (4, 4), (1, 6), (6, 1)])
-def test_difference_operator_is_the_dense_difference(shape, periodic) -> None:
-    want = dense_difference(shape, periodic)
-    np.testing.assert_array_equal(difference_operator(shape, periodic).toarray(), want)
+def test_the_lps_differences_are_the_dense_difference_on_the_unknown_cells(shape,
+                                                                            periodic) -> None:
+    """The LP's D (``edge_matrix`` over every difference) against D of Eq. 16 built column
+    by column from unit maps, restricted to the unknown cells."""
+    n = shape[0] * shape[1]
+    keep = np.flatnonzero(np.random.default_rng(n).random(n) < 0.7)
+    want = dense_difference(shape, periodic)[:, keep]
+    got = edge_matrix(shape, periodic, keep, np.arange(2 * n)).toarray()
+    np.testing.assert_array_equal(got, want)
 
 
 @pytest.mark.parametrize(("case", "seed"), [("plain", 0), ("plain", 1), ("zero cells", 0),
@@ -41,7 +36,7 @@ def test_difference_operator_is_the_dense_difference(shape, periodic) -> None:
 def test_small_random_problems_are_certified_at_the_lp_vertex(case, seed) -> None:
     """24² random rays at 15 %: ADMM's stages took 930-1,410 iterations (0.19-0.26 s)
     here; the LP's vertex certifies after the first 100 (or the f ≥ 0 relaxation)."""
-    grid, A, b = _random_instance(24, seed)
+    grid, A, b = random_fig13_instance(24, seed)
     kw: dict = {}
     if case == "zero cells":
         zero = np.zeros(grid.shape, dtype=bool)
@@ -61,10 +56,7 @@ def test_small_random_problems_are_certified_at_the_lp_vertex(case, seed) -> Non
     out = tv(A, b, grid, tol=1e-6, max_iter=5000, **kw)
     assert out.status == OPTIMAL
     assert out.info["stage"] == "lp vertex"
-    ref = formulations.tv(A, b, grid, **kw)
-    assert ref.status == "optimal"
-    assert abs(out.objective - ref.objective) <= 1e-6 * abs(ref.objective)
-    assert out.info["lower_bound"] <= ref.objective * (1 + 1e-8)
+    assert_at_cvxpy_optimum(out, A, b, grid, kw, rtol=1e-6)
     assert out.info["residual"] <= 1e-9 * np.linalg.norm(b)
     if case == "nonneg":
         assert out.x.min() >= 0.0
@@ -83,7 +75,7 @@ def test_a_failed_lp_hands_back_to_admm(monkeypatch) -> None:
         return OptimizeResult(status=1, x=None, eqlin=None, message="iteration limit")
 
     monkeypatch.setattr(lp_module, "linprog", out_of_time)
-    grid, A, b = _random_instance(16, 0)
+    grid, A, b = random_fig13_instance(16, 0)
     out = tv(A, b, grid, tol=1e-4, max_iter=5000)
     assert calls == [1]
     assert out.status == OPTIMAL
@@ -103,7 +95,7 @@ def test_a_vertex_that_does_not_certify_is_not_taken(monkeypatch) -> None:
         return res
 
     monkeypatch.setattr(lp_module, "linprog", flipped)
-    grid, A, b = _random_instance(16, 0)
+    grid, A, b = random_fig13_instance(16, 0)
     out = tv(A, b, grid, tol=1e-4, max_iter=5000)
     assert out.status == OPTIMAL
     ref = formulations.tv(A, b, grid)

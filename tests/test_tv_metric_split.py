@@ -8,10 +8,6 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from seethrough import Grid
-from seethrough.maps import builtin_map
-from seethrough.rays import ray_matrix
-from seethrough.sampling import sample, square_route
 from seethrough.solution import OPTIMAL
 from seethrough.solvers import tv
 from seethrough.solvers._tv_kernels import LaplacianSolver
@@ -20,7 +16,7 @@ from seethrough.solvers._tv_metric_split import (
     MetricProjector,
     NonnegMetricStep,
 )
-from tests.conftest import dense_difference
+from tests.conftest import assert_at_cvxpy_optimum, dense_difference, random_fig13_instance
 
 formulations = pytest.importorskip("formulations")
 tv_module = importlib.import_module("seethrough.solvers.tv")
@@ -61,18 +57,10 @@ def test_rays_whose_combination_is_constant_are_refused() -> None:
         MetricProjector(A, np.ones(9), LaplacianSolver(shape, True))
 
 
-def _random_instance(size: int, seed: int):
-    grid = Grid((size, size))
-    route = square_route(grid, n_positions=4 * size)
-    tx, rx = sample(grid, "random", rate=15.0, seed=seed, route=route)
-    A = ray_matrix(grid, tx, rx)
-    return grid, A, A @ builtin_map("fig13", (size, size)).astype(float).ravel()
-
-
 def test_random_rays_are_certified_by_the_second_stage_at_the_cvxpy_optimum() -> None:
     # 32² at 15 % random rays, seed 1: the first stage alone ended at max_iter = 5,000
     # (certified gap 1.1e-4); with the second stage it certifies (2,040 iterations).
-    grid, A, b = _random_instance(32, 1)
+    grid, A, b = random_fig13_instance(32, 1)
     seen = []
     out = tv(A, b, grid, tol=1e-4, max_iter=5000, callback=lambda k, x: seen.append(k))
     assert seen == list(range(1, out.n_iter + 1))
@@ -95,7 +83,7 @@ def test_a_second_stage_that_cannot_start_hands_back_to_the_first(monkeypatch) -
 
     monkeypatch.setattr(tv_module.metric_split, "run_metric_split", refuse)
     monkeypatch.setattr(tv_module, "_SPLIT_AFTER", 10)
-    grid, A, b = _random_instance(16, 0)
+    grid, A, b = random_fig13_instance(16, 0)
     seen = []
     out = tv(A, b, grid, tol=1e-4, max_iter=5000, callback=lambda k, x: seen.append(k))
     assert calls == [5000 - 10]
@@ -125,7 +113,7 @@ def test_metric_projection_with_a_shift_solves_the_penalty_normal_equations(boun
 def test_anisotropic_penalty_goes_on_in_the_second_stage_to_the_cvxpy_optimum() -> None:
     # 32² random rays with noise σ₀ = 0.1, μ = 1/σ₀²: the first stage alone took 2,130
     # iterations (median of 3), the second stage certifies in 650-1,080.
-    grid, A, b = _random_instance(32, 0)
+    grid, A, b = random_fig13_instance(32, 0)
     noisy = b + 0.1 * np.random.default_rng(7).standard_normal(b.size)
     out = tv(A, noisy, grid, constraint="penalty", mu=100.0, tol=1e-4, max_iter=5000)
     assert out.status == OPTIMAL
@@ -146,10 +134,7 @@ def test_isotropic_penalty_with_a_large_weight_reaches_the_cvxpy_optimum() -> No
     out = tv(A, b, grid, tol=1e-4, max_iter=2000, **kw)
     assert out.status == OPTIMAL
     assert out.info["stage"] == "metric split"
-    ref = formulations.tv(A, b, grid, **kw)
-    assert ref.status == "optimal"
-    assert abs(out.objective - ref.objective) <= 1e-4 * abs(ref.objective)
-    assert out.info["lower_bound"] <= ref.objective * (1 + 1e-8)
+    assert_at_cvxpy_optimum(out, A, b, grid, kw, rtol=1e-4)
 
 
 @pytest.mark.parametrize("boundary", ["periodic", "neumann"])
@@ -183,7 +168,7 @@ def test_ball_metric_projection_matches_cvxpy(boundary, eps) -> None:
 def test_anisotropic_ball_goes_on_in_the_second_stage_to_the_cvxpy_optimum() -> None:
     from seethrough.channel import ball_radius
 
-    grid, A, b = _random_instance(32, 1)
+    grid, A, b = random_fig13_instance(32, 1)
     noisy = b + 0.1 * np.random.default_rng(8).standard_normal(b.size)
     eps = ball_radius(0.1, A.shape[0])
     out = tv(A, noisy, grid, constraint="ball", eps=eps, tol=1e-4, max_iter=5000)
@@ -246,7 +231,7 @@ def test_nonneg_problems_are_certified_by_the_bound_split_at_the_cvxpy_optimum(s
     bound is below Clarabel's optimum and its objective within the tolerance of it."""
     from seethrough.channel import ball_radius
 
-    grid, A, b = _random_instance(24, seed)
+    grid, A, b = random_fig13_instance(24, seed)
     kw = {"constraint": "equality"}
     if sigma0 > 0:
         b = b + sigma0 * np.random.default_rng(seed).standard_normal(b.size)

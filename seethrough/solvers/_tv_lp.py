@@ -35,7 +35,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linprog
 
-from seethrough.operators import difference_matrix
+from seethrough.solvers._tv_certificate import edge_matrix
 from seethrough.solvers._tv_metric_split import stage_result
 
 MAX_CELLS = 1024
@@ -50,16 +50,6 @@ def available(s: Any) -> bool:
             and s.A_eff.shape[0] > 0)
 
 
-def difference_operator(shape: tuple[int, int], periodic: bool) -> sp.csr_array:
-    """D of Eq. 16 as a sparse (2n, n) matrix, rows in the order of ``grad(f).ravel()``
-    (horizontal differences first; cells in row-major order)."""
-    ny, nx = shape
-    boundary = "periodic" if periodic else "neumann"
-    dh = sp.kron(sp.identity(ny), difference_matrix(nx, boundary))
-    dv = sp.kron(difference_matrix(ny, boundary), sp.identity(nx))
-    return sp.csr_array(sp.vstack([dh, dv]))
-
-
 def solve_vertex(s: Any, first: dict) -> dict | None:
     """The LP's optimum for the solver state ``s`` after the ADMM result ``first``.
 
@@ -68,9 +58,8 @@ def solve_vertex(s: Any, first: dict) -> dict | None:
     ``first``'s point and HiGHS's, or None when HiGHS does not return an optimum.
     """
     t0 = time.perf_counter()
-    D = difference_operator(s.shape, s.periodic)[:, s.keep]
-    D = sp.csr_array(D)
-    edges = np.flatnonzero(np.diff(D.indptr) > 0)  # rows with an unknown cell
+    D = edge_matrix(s.shape, s.periodic, s.keep, np.arange(2 * s.n))
+    edges = np.flatnonzero(np.diff(D.indptr) > 0)  # differences that involve an unknown
     De = sp.csr_array(D[edges])
     A = sp.csr_array(s.A_eff)
     n, e, m = A.shape[1], edges.size, A.shape[0]

@@ -591,7 +591,7 @@ def _no_feasible_point(solver: _ADMM, *, nonneg: bool, early: bool = False) -> s
     return None
 
 
-def _shifted(callback, n1: int):
+def _offset_callback(callback, n1: int):
     """``callback`` with its iteration counted after ``n1`` earlier ones (or None)."""
     return None if callback is None else (lambda k, x: callback(k + n1, x))
 
@@ -626,9 +626,9 @@ def _two_stages(solver, *, x0, max_iter, callback) -> dict:
             return _merge(first, vertex)
         if not metric_split.available(solver):
             return _merge(first, solver.run(x0=first["x"], max_iter=max_iter - first["n_iter"],
-                                            callback=_shifted(callback, first["n_iter"])))
+                                            callback=_offset_callback(callback, first["n_iter"])))
     n1 = first["n_iter"]
-    shifted = _shifted(callback, n1)
+    shifted = _offset_callback(callback, n1)
     second = None
     if solver.feasible(first["x"]):
         # (A ball with no feasible point yet stays with the first stage, which asks
@@ -661,7 +661,7 @@ def _nonneg_stages(solver, relaxed, *, max_iter, callback) -> dict:
     if (_NONNEG_SPLIT and metric_split.available_nonneg(solver) and left > 0
             and np.isfinite(start).all()):
         n1 = relaxed["n_iter"]
-        shifted = _shifted(callback, n1)
+        shifted = _offset_callback(callback, n1)
         try:
             rest = metric_split.run_nonneg_split(
                 solver, dict(relaxed, x=start), max_iter=left, callback=shifted,
