@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import warnings
 
 import numpy as np
@@ -594,9 +595,13 @@ def test_too_little_memory_for_the_factor_warns_with_the_sizes(monkeypatch) -> N
         tv(A, b, grid, constraint="ball", eps=1e-3, max_iter=50)
 
 
-def test_nonneg_equality_returns_a_feasible_point_with_a_valid_gap_when_stopped_early() -> None:
+def test_nonneg_equality_returns_a_feasible_point_with_a_valid_gap_when_stopped_early(
+        monkeypatch) -> None:
     # Isotropic + f >= 0 + equality converges slowly; stopped at max_iter, the answer must
     # still be exactly feasible and its certified gap must bound the true one (cvxpy).
+    # (Without the interior point method, which certifies this problem: next test.)
+    monkeypatch.setattr(importlib.import_module("seethrough.solvers.tv"), "_CONE_FALLBACK",
+                        False)
     ref = reference.load("fig13-16-coordinated-noiseless")
     key = "isotropic-equality-periodic-nonneg"
     sol = ref.solutions[key]

@@ -27,7 +27,6 @@ solver goes on as without this stage.
 
 from __future__ import annotations
 
-import math
 import time
 from typing import Any
 
@@ -36,12 +35,11 @@ import scipy.sparse as sp
 from scipy.optimize import linprog
 
 from seethrough.solvers._tv_certificate import edge_matrix
-from seethrough.solvers._tv_metric_split import stage_result
+from seethrough.solvers._tv_metric_split import certified_stage
 
 MAX_CELLS = 1024
 """Largest number of unknown cells handed to HiGHS (32²; see the module docstring:
 faster than ADMM up to 32², slower from 36²)."""
-_CERTIFY_PROJECTIONS = 10
 
 
 def available(s: Any) -> bool:
@@ -79,21 +77,5 @@ def solve_vertex(s: Any, first: dict) -> dict | None:
     nu = np.asarray(res.eqlin.marginals, dtype=float)
     z = np.zeros(2 * s.n)
     z[edges] = -nu[:e]
-    z = z.reshape(2, *s.shape)
-    y = nu[e:]
-    x = s.primal_candidate(s.embed(np.asarray(res.x[:n], dtype=float)))
-    if not (np.isfinite(x).all() and s.feasible(x)):
-        return None
-    x_first = first["x"]
-    held = bool(np.isfinite(x_first).all() and s.feasible(x_first))
-    best = {"x": x_first, "obj": s.objective(x_first) if held else math.inf,
-            "lb": first["lower_bound"], "polished": first["info"]["polished"],
-            "y": first["y_scaled"], "z": first["z"]}
-    obj = s.objective(x)
-    lb, yy = s.lower_bound(z, y, x.ravel()[s.keep], n_project=_CERTIFY_PROJECTIONS,
-                           objective=obj)
-    s._update_best(best, x, obj, lb, yy, polished=False, z=s._last_z)
-    hist = {k: [] for k in ("iteration", "objective", "primal_residual", "dual_residual",
-                            "rho", "gap")}
-    return stage_result(s, first, best, n_iter=0, converged=best["gap"] <= s.tol, hist=hist,
-                        stage="lp vertex", lp_seconds=seconds)
+    return certified_stage(s, first, res.x[:n], z.reshape(2, *s.shape), nu[e:],
+                           stage="lp vertex", lp_seconds=seconds)

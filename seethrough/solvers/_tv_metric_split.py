@@ -412,6 +412,37 @@ def stage_result(s: Any, first: dict, best: dict, *, n_iter: int, converged: boo
             "z": best.get("z"), "y_scaled": best["y"], "lower_bound": best["lb"]}
 
 
+_CERTIFY_PROJECTIONS = 10
+
+
+def certified_stage(s: Any, first: dict, f_u: np.ndarray, z: np.ndarray, y: np.ndarray, *,
+                    stage: str, **info: Any) -> dict | None:
+    """A stage's result from another solver's point ``f_u`` (unknown cells) and dual pair.
+
+    Nothing is taken on trust: the point is made feasible by the solver's own projector
+    (``s.primal_candidate``) and the pair (``z`` (2, ny, nx), ``y`` on the scaled rays)
+    goes through its certificate (``s.lower_bound``), like an ADMM multiplier.  The
+    result holds the better of ``first``'s point and bound and these (no iterations;
+    ``info["stage"]`` is ``stage``); None when the point is not finite and feasible.
+    """
+    x = s.primal_candidate(s.embed(np.asarray(f_u, dtype=float)))
+    if not (np.isfinite(x).all() and s.feasible(x)):
+        return None
+    x_first = first["x"]
+    held = bool(np.isfinite(x_first).all() and s.feasible(x_first))
+    best = {"x": x_first, "obj": s.objective(x_first) if held else math.inf,
+            "lb": first["lower_bound"], "polished": first["info"]["polished"],
+            "y": first["y_scaled"], "z": first["z"]}
+    obj = s.objective(x)
+    lb, yy = s.lower_bound(z, y, x.ravel()[s.keep], n_project=_CERTIFY_PROJECTIONS,
+                           objective=obj)
+    s._update_best(best, x, obj, lb, yy, polished=False, z=s._last_z)
+    hist = {k: [] for k in ("iteration", "objective", "primal_residual", "dual_residual",
+                            "rho", "gap")}
+    return stage_result(s, first, best, n_iter=0, converged=best["gap"] <= s.tol, hist=hist,
+                        stage=stage, **info)
+
+
 # ----------------------------------------------------------------------------- f >= 0
 _KAPPA = 1.0
 """σ/ρ of the bound split ``p = f`` in :func:`run_nonneg_split` (measured at 64² random,

@@ -45,6 +45,7 @@ from seethrough.solution import (
     Solution,
     warn_not_converged,
 )
+from seethrough.solvers import _tv_cone as tv_cone
 from seethrough.solvers import _tv_lp as tv_lp
 from seethrough.solvers import _tv_metric_split as metric_split
 from seethrough.solvers._blas import single_thread_blas
@@ -102,6 +103,11 @@ _LP_VERTEX = True
 """Anisotropic equality problems of at most ``_tv_lp.MAX_CELLS`` unknown cells that the
 first 100 iterations (or, with f ≥ 0, the relaxation) have not certified go to HiGHS's
 LP solver, whose point and duals are certified here (``_tv_lp``)."""
+_CONE_FALLBACK = True
+"""Problems of at most ``_tv_cone.MAX_CELLS`` unknown cells that ``_CONE_AFTER`` iterations
+leave uncertified are handed to the interior point method of ``_tv_cone``, whose point and
+multipliers are certified here."""
+_CONE_AFTER = 500
 _RELAX_CAP = 300
 """... and the relaxation without f ≥ 0 runs at most this many iterations before it
 (measured at 64² random rays, a ball of σ₀ = 0.01: with the default budget, max_iter / 4
@@ -411,6 +417,10 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
             "gradients, which converge slowly on rays (minutes per iteration on 512 x 512): "
             "use a coarser grid or fewer rays", RuntimeWarning, stacklevel=3)
     result = None
+    # Small problems go to the interior point method of _tv_cone once ADMM has spent
+    # _CONE_AFTER iterations on them uncertified (ADMM goes on if that does not certify).
+    cone = _CONE_FALLBACK and max_iter > _CONE_AFTER and tv_cone.available(solver)
+    stage_iter = min(max_iter, _CONE_AFTER) if cone else max_iter
     if nonneg and max_iter > 0:
         # Solve the relaxation without f >= 0 first: when its certified optimum is
         # non-negative it is optimal for the constrained problem too (λ = 0 is a valid
@@ -419,7 +429,7 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
         # relaxation is cut short once it is near its optimum (certified gap 5 %) and
         # clearly negative (below -1 % of its peak), where f >= 0 is binding anyway
         # (measured on the demo's 48 x 48 problems: 900-1,250 relaxation iterations saved).
-        budget = max(min(max_iter, 50), max_iter // 4)
+        budget = min(max(min(max_iter, 50), max_iter // 4), stage_iter)
         if _NONNEG_SPLIT and metric_split.available_nonneg(solver):
             budget = min(budget, _RELAX_CAP)
         solver.nonneg = False
@@ -450,9 +460,12 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
             relaxed["info"]["relaxation"] = "f >= 0 not binding: optimum of the relaxation"
             result = relaxed
         else:
-            result = _nonneg_stages(solver, relaxed, max_iter=max_iter, callback=callback)
+            result = _nonneg_stages(solver, relaxed, max_iter=stage_iter, callback=callback)
     if result is None:
-        result = _two_stages(solver, x0=x0, max_iter=max_iter, callback=callback)
+        result = _two_stages(solver, x0=x0, max_iter=stage_iter, callback=callback)
+    if (cone and not result["converged"] and max_iter > 0
+            and result["info"]["breakdown"] is None and not result["info"]["infeasible"]):
+        result = _cone_stage(solver, result, max_iter=max_iter, callback=callback)
     broke = result["info"]["breakdown"]
     x_end = result["x"]
     if constraint != "penalty" and not (np.isfinite(x_end).all() and solver.feasible(x_end)):
@@ -589,6 +602,29 @@ def _no_feasible_point(solver: _ADMM, *, nonneg: bool, early: bool = False) -> s
                 f"{r * solver.a_scale:.6g} > eps = {solver.eps * solver.a_scale:.6g}: no f is "
                 "feasible; raise eps or use constraint='penalty'")
     return None
+
+
+def _cone_stage(solver, result: dict, *, max_iter: int, callback) -> dict:
+    """``result`` (uncertified) followed by the interior point method of ``_tv_cone``,
+    and by the first stage's ADMM from the best point for the rest of ``max_iter`` when
+    that does not certify."""
+    rescued = tv_cone.solve_cone(solver, result)
+    if rescued is not None and rescued["converged"]:
+        return _merge(result, rescued)
+    left = max_iter - result["n_iter"]
+    x_held = result["x"]
+    if left <= 0 or not (np.isfinite(x_held).all() and solver.feasible(x_held)):
+        return result
+    more = solver.run(x0=x_held, max_iter=left,
+                      callback=_offset_callback(callback, result["n_iter"]))
+    earlier = dict(result)
+    merged = _merge(result, more)
+    if not merged["converged"] and earlier["gap"] < merged["gap"]:
+        # The earlier stages' point and bound were the better pair: keep them, with the
+        # iterations and history of the whole run.
+        earlier.update(n_iter=merged["n_iter"], history=merged["history"])
+        return earlier
+    return merged
 
 
 def _offset_callback(callback, n1: int):

@@ -1,0 +1,417 @@
+"""A dense primal-dual interior point method for small second-order cone QPs (private).
+
+Solves ::
+
+    minimise    ½ xᵀP x + qᵀx
+    subject to  G x + s = h,   A x = b,   s ∈ K = R₊ˡ × Q^{d₁} × … × Q^{d_r}
+
+where Q^d = {(u₀, u₁) ∈ R × R^{d−1}: u₀ ≥ ‖u₁‖} is the second-order cone, by the
+path-following method with Nesterov-Todd scaling and Mehrotra's predictor-corrector
+of L. Vandenberghe, "The CVXOPT linear and quadratic cone program solvers" (2010),
+§§ 2-5, written here from those equations:
+
+* the Jordan product on Q^d is ``u ∘ v = (uᵀv, u₀ v₁ + v₀ u₁)`` with identity
+  ``e = (1, 0)``; on R₊ it is the elementwise product;
+* the NT scaling W (symmetric, block diagonal) satisfies ``W z = W⁻¹ s = λ``; on
+  R₊ ``W = diag(√(s/z))``; on Q^d ``W = β (2 v vᵀ − J)`` with ``J = diag(1, −I)``,
+  ``β = (sᵀJs / zᵀJz)^{1/4}``, ``v = (w̄ + e) / √(2(w̄₀ + 1))``,
+  ``w̄ = (s̄ + J z̄) / (2γ)``, ``s̄ = s/√(sᵀJs)``, ``z̄ = z/√(zᵀJz)``,
+  ``γ = √((1 + z̄ᵀs̄)/2)``;
+* each Newton system ``P Δx + AᵀΔy + GᵀΔz = r_x``, ``A Δx = r_y``,
+  ``G Δx − W² Δz = r_z`` is reduced to ``(P + GᵀW⁻²G + AᵀA) Δx + AᵀΔy = …``
+  (Cholesky, with a Schur complement for Δy), followed by two steps of
+  iterative refinement on the unreduced system;
+* the start is that of CVXOPT's ``coneqp`` (the Newton system at W = I, shifted
+  into the cone interior).
+
+Dense linear algebra throughout: meant for a few thousand variables at most (the
+TV fallback of :mod:`seethrough.solvers._tv_cone`).  It returns the last iterate
+and whether the stopping rule held; callers that need a guarantee check the point
+and the multipliers themselves.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+
+__all__ = ["ConeProblem", "ConeResult", "solve"]
+
+_STEP = 0.99  # fraction of the step to the cone boundary
+
+
+@dataclass
+class ConeProblem:
+    """The data of the cone QP above.  ``G`` and ``A`` may be sparse; ``P`` dense or None.
+
+    The rows of ``G`` / ``h`` are ordered as ``K``: ``n_linear`` rows of R₊, then the
+    second-order cones, ``soc_dims`` giving their dimensions in order.
+    """
+
+    q: np.ndarray
+    G: sp.csr_array
+    h: np.ndarray
+    n_linear: int
+    soc_dims: list[int]
+    A: sp.csr_array | None = None
+    b: np.ndarray | None = None
+    P: np.ndarray | None = None
+
+
+@dataclass
+class ConeResult:
+    """The iterate ``x, y, s, z`` nearest to the stopping rule; ``converged`` when it held."""
+
+    x: np.ndarray
+    y: np.ndarray
+    s: np.ndarray
+    z: np.ndarray
+    converged: bool
+    n_iter: int
+    primal_objective: float
+    dual_objective: float
+
+
+def _jnorm2(u: np.ndarray) -> np.ndarray:
+    """u₀² − ‖u₁‖² of each row, as (u₀ − ‖u₁‖)(u₀ + ‖u₁‖): without the cancellation of
+    the difference of squares near the cone's boundary."""
+    r = np.linalg.norm(u[:, 1:], axis=1)
+    return (u[:, 0] - r) * (u[:, 0] + r)
+
+
+class _Cones:
+    """R₊ˡ × Q^{d₁} × … on flat vectors; cones of equal dimension handled as one array."""
+
+    def __init__(self, n_linear: int, soc_dims: list[int]) -> None:
+        self.n_lin = n_linear
+        self.groups: list[tuple[int, int, int]] = []  # (start, dim, count), contiguous
+        start = n_linear
+        i = 0
+        while i < len(soc_dims):
+            d = soc_dims[i]
+            j = i
+            while j < len(soc_dims) and soc_dims[j] == d:
+                j += 1
+            self.groups.append((start, d, j - i))
+            start += d * (j - i)
+            i = j
+        self.size = start
+        self.degree = n_linear + len(soc_dims)
+
+    def blocks(self, u: np.ndarray):
+        """(count, dim) views of the cone groups of ``u``."""
+        return [u[s:s + d * c].reshape(c, d) for s, d, c in self.groups]
+
+    def identity(self) -> np.ndarray:
+        e = np.zeros(self.size)
+        e[:self.n_lin] = 1.0
+        for blk in self.blocks(e):
+            blk[:, 0] = 1.0
+        return e
+
+    def product(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """u ∘ v."""
+        out = np.empty_like(u)
+        out[:self.n_lin] = u[:self.n_lin] * v[:self.n_lin]
+        for bu, bv, bo in zip(self.blocks(u), self.blocks(v), self.blocks(out), strict=True):
+            bo[:, 0] = np.einsum("ij,ij->i", bu, bv)
+            bo[:, 1:] = bu[:, :1] * bv[:, 1:] + bv[:, :1] * bu[:, 1:]
+        return out
+
+    def divide(self, lam: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """u with lam ∘ u = r (lam in the cone interior)."""
+        out = np.empty_like(r)
+        out[:self.n_lin] = r[:self.n_lin] / lam[:self.n_lin]
+        for bl, br, bo in zip(self.blocks(lam), self.blocks(r), self.blocks(out), strict=True):
+            l0, l1 = bl[:, 0], bl[:, 1:]
+            det = _jnorm2(bl)
+            u0 = (l0 * br[:, 0] - np.einsum("ij,ij->i", l1, br[:, 1:])) / det
+            bo[:, 0] = u0
+            bo[:, 1:] = (br[:, 1:] - u0[:, None] * l1) / l0[:, None]
+        return out
+
+    def margin(self, u: np.ndarray) -> float:
+        """min over the blocks of the least eigenvalue (u₀ − ‖u₁‖ on Q, u on R₊)."""
+        vals = [u[:self.n_lin].min(initial=math.inf)]
+        for blk in self.blocks(u):
+            vals.append(float((blk[:, 0] - np.linalg.norm(blk[:, 1:], axis=1)).min()))
+        return float(min(vals))
+
+    def max_step(self, u: np.ndarray, du: np.ndarray) -> float:
+        """Largest α with u + α du in the cone (u in its interior); inf if unbounded."""
+        lin = du[:self.n_lin] < 0
+        alpha = float((-u[:self.n_lin][lin] / du[:self.n_lin][lin]).min(initial=math.inf))
+        for bu, bd in zip(self.blocks(u), self.blocks(du), strict=True):
+            # First positive root of (u₀ + α d₀)² − ‖u₁ + α d₁‖² (positive at α = 0).
+            qa = bd[:, 0] ** 2 - np.einsum("ij,ij->i", bd[:, 1:], bd[:, 1:])
+            qb = 2.0 * (bu[:, 0] * bd[:, 0] - np.einsum("ij,ij->i", bu[:, 1:], bd[:, 1:]))
+            qc = _jnorm2(bu)
+            disc = qb * qb - 4.0 * qa * qc
+            real = disc >= 0
+            root = np.sqrt(np.where(real, disc, 0.0))
+            qq = -0.5 * (qb + np.where(qb >= 0, root, -root))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                r1 = np.where(qa != 0, qq / qa, np.inf)
+                r2 = np.where(qq != 0, qc / qq, np.inf)
+            r1 = np.where(real & (r1 > 0), r1, np.inf)
+            r2 = np.where(real & (r2 > 0), r2, np.inf)
+            alpha = min(alpha, float(np.minimum(r1, r2).min(initial=math.inf)))
+        return alpha
+
+    def shifted_inside(self, u: np.ndarray) -> np.ndarray:
+        """u, or u + (1 + a) e when a = −margin(u) ≥ 0 (CVXOPT's start)."""
+        a = -self.margin(u)
+        return u if a < 0 else u + (1.0 + a) * self.identity()
+
+
+class _Scaling:
+    """The NT scaling W of (s, z) and λ = W z."""
+
+    def __init__(self, cones: _Cones, s: np.ndarray, z: np.ndarray) -> None:
+        self.cones = cones
+        nl = cones.n_lin
+        self.d = np.sqrt(s[:nl] / z[:nl])
+        self.beta: list[np.ndarray] = []
+        self.v: list[np.ndarray] = []
+        for bs, bz in zip(cones.blocks(s), cones.blocks(z), strict=True):
+            ns = np.sqrt(_jnorm2(bs))
+            nz = np.sqrt(_jnorm2(bz))
+            sb = bs / ns[:, None]
+            zb = bz / nz[:, None]
+            gamma = np.sqrt(0.5 * (1.0 + np.einsum("ij,ij->i", sb, zb)))
+            wb = sb.copy()
+            wb[:, 0] += zb[:, 0]
+            wb[:, 1:] -= zb[:, 1:]
+            wb /= (2.0 * gamma)[:, None]
+            v = wb.copy()
+            v[:, 0] += 1.0
+            v /= np.sqrt(2.0 * (wb[:, 0] + 1.0))[:, None]
+            self.beta.append(np.sqrt(ns / nz))
+            self.v.append(v)
+        self.lam = self.apply(z)
+
+    def apply(self, u: np.ndarray, inverse: bool = False) -> np.ndarray:
+        """W u (or W⁻¹ u); u may be a vector or a (size, k) matrix."""
+        out = np.empty_like(u)
+        nl = self.cones.n_lin
+        d = self.d[:, None] if u.ndim == 2 else self.d
+        out[:nl] = u[:nl] / d if inverse else u[:nl] * d
+        for (start, dim, cnt), beta, v in zip(self.cones.groups, self.beta, self.v, strict=True):
+            blk = u[start:start + dim * cnt].reshape(cnt, dim, *u.shape[1:])
+            vv = v.copy()
+            if inverse:
+                vv[:, 1:] *= -1.0  # J v
+            ju = blk.copy()
+            ju[:, 1:] *= -1.0
+            if u.ndim == 1:
+                res = 2.0 * vv * np.einsum("ij,ij->i", vv, blk)[:, None] - ju
+                scale = (1.0 / beta if inverse else beta)[:, None]
+            else:
+                res = 2.0 * vv[:, :, None] * np.einsum("ij,ijk->ik", vv, blk)[:, None, :] - ju
+                scale = (1.0 / beta if inverse else beta)[:, None, None]
+            out[start:start + dim * cnt] = (scale * res).reshape(dim * cnt, *u.shape[1:])
+        return out
+
+    def block_matrix(self, inverse: bool = True) -> sp.csr_array:
+        """W⁻¹ (or W) as a sparse block-diagonal matrix."""
+        nl = self.cones.n_lin
+        rows = [np.arange(nl)]
+        cols = [np.arange(nl)]
+        vals = [1.0 / self.d if inverse else self.d]
+        for (start, dim, cnt), beta, v in zip(self.cones.groups, self.beta, self.v, strict=True):
+            vv = v.copy()
+            if inverse:
+                vv[:, 1:] *= -1.0
+            blk = 2.0 * vv[:, :, None] * vv[:, None, :]
+            blk[:, 0, 0] -= 1.0
+            idx = np.arange(1, dim)
+            blk[:, idx, idx] += 1.0
+            blk *= (1.0 / beta if inverse else beta)[:, None, None]
+            base = (start + dim * np.arange(cnt))[:, None, None]
+            ii, jj = np.meshgrid(np.arange(dim), np.arange(dim), indexing="ij")
+            rows.append((base + ii).ravel())
+            cols.append((base + jj).ravel())
+            vals.append(blk.ravel())
+        size = self.cones.size
+        return sp.csr_array((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                            shape=(size, size))
+
+
+class _KKT:
+    """Solves the Newton system for one scaling (factor once, solve many)."""
+
+    def __init__(self, prob: ConeProblem, scaling: _Scaling | None, cones: _Cones) -> None:
+        self.prob, self.scaling = prob, scaling
+        G = prob.G
+        n = G.shape[1]
+        if scaling is None:
+            g_bar = G
+            self.w2 = None
+        else:
+            g_bar = scaling.block_matrix(inverse=True) @ G
+        H = (g_bar.T @ g_bar)
+        H = H.toarray() if sp.issparse(H) else np.asarray(H)
+        if prob.P is not None:
+            H = H + prob.P
+        A = prob.A
+        self.has_eq = A is not None and A.shape[0] > 0
+        if self.has_eq:
+            Ad = A.toarray() if sp.issparse(A) else np.asarray(A)
+            self.Ad = Ad
+            H = H + Ad.T @ Ad
+        # A tiny ridge keeps the factor defined where the problem leaves a direction free
+        # (e.g. the constants, with periodic differences and empty rays); refinement below
+        # removes its effect on solvable systems.
+        # Relative to each diagonal entry: near the optimum W⁻² spans many decades, and a
+        # ridge relative to the largest entry swamped the small ones (dual residuals grew
+        # from 1e-8 to 1e-4 over the last ten iterations of an 8 × 8 problem).
+        diag = np.diag(H).copy()
+        H[np.diag_indices(n)] += 1e-13 * np.abs(diag) + 1e-300
+        self.chol = sla.cho_factor(H, lower=True, check_finite=False)
+        if self.has_eq:
+            X = sla.cho_solve(self.chol, Ad.T, check_finite=False)
+            S = Ad @ X
+            S[np.diag_indices_from(S)] *= 1.0 + 1e-13
+            self.schur = sla.cho_factor(S, lower=True, check_finite=False)
+            self.X = X
+
+    def _w2_inv(self, u: np.ndarray) -> np.ndarray:
+        if self.scaling is None:
+            return u
+        return self.scaling.apply(self.scaling.apply(u, inverse=True), inverse=True)
+
+    def _w2(self, u: np.ndarray) -> np.ndarray:
+        if self.scaling is None:
+            return u
+        return self.scaling.apply(self.scaling.apply(u))
+
+    def _reduced(self, rx, ry, rz):
+        G = self.prob.G
+        r1 = rx + G.T @ self._w2_inv(rz)
+        if self.has_eq:
+            r1 = r1 + self.Ad.T @ ry
+            u = sla.cho_solve(self.chol, r1, check_finite=False)
+            dy = sla.cho_solve(self.schur, self.Ad @ u - ry, check_finite=False)
+            dx = u - self.X @ dy
+        else:
+            dy = np.zeros(0)
+            dx = sla.cho_solve(self.chol, r1, check_finite=False)
+        dz = self._w2_inv(G @ dx - rz)
+        return dx, dy, dz
+
+    def solve(self, rx, ry, rz, refine: int = 2):
+        """(Δx, Δy, Δz) with P Δx + AᵀΔy + GᵀΔz = rx, A Δx = ry, G Δx − W²Δz = rz."""
+        dx, dy, dz = self._reduced(rx, ry, rz)
+        prob = self.prob
+        for _ in range(refine):
+            ex = rx - (prob.G.T @ dz)
+            if prob.P is not None:
+                ex = ex - prob.P @ dx
+            if self.has_eq:
+                ex = ex - self.Ad.T @ dy
+                ey = ry - self.Ad @ dx
+            else:
+                ey = ry
+            ez = rz - (prob.G @ dx - self._w2(dz))
+            cx, cy, cz = self._reduced(ex, ey, ez)
+            dx, dy, dz = dx + cx, dy + cy, dz + cz
+        return dx, dy, dz
+
+
+def _direction(cones: _Cones, sc: _Scaling, kkt: _KKT, residual: tuple, rc: np.ndarray):
+    """The Newton direction for the residuals (r_x, r_y, r_z) and the complementarity
+    target ``λ ∘ (W Δz + W⁻¹ Δs) = rc``: Δs = W(λ ⊘ rc) − W²Δz, and
+    G Δx − W²Δz = −r_z − W(λ ⊘ rc)."""
+    rx, ry, rz = residual
+    t = sc.apply(cones.divide(sc.lam, rc))
+    dx, dy, dz = kkt.solve(-rx, -ry, -rz - t)
+    ds = t - sc.apply(sc.apply(dz))
+    return dx, dy, dz, ds
+
+
+def solve(prob: ConeProblem, *, max_iter: int = 60, feastol: float = 1e-9,
+          reltol: float = 1e-9) -> ConeResult:
+    """Solve ``prob`` (see the module docstring).
+
+    Stops when the residuals are at most ``feastol`` relative to the data and the
+    duality gap sᵀz at most ``reltol`` relative to the objective (or ``reltol`` absolute
+    below an objective of 1), or after ``max_iter`` iterations or once the residuals
+    grow again (rounding); the iterate nearest to that rule is returned.
+    """
+    cones = _Cones(prob.n_linear, prob.soc_dims)
+    G, h, q = prob.G, prob.h, prob.q
+    if G.shape[0] != cones.size:
+        msg = f"G has {G.shape[0]} rows; the cones need {cones.size}"
+        raise ValueError(msg)
+    A = prob.A
+    b = prob.b if prob.b is not None else np.zeros(0)
+    m_eq = 0 if A is None else A.shape[0]
+    P = prob.P
+    e = cones.identity()
+
+    kkt = _KKT(prob, None, cones)
+    x, y, z = kkt.solve(-q, b if m_eq else np.zeros(0), h)
+    s = cones.shifted_inside(-z)
+    z = cones.shifted_inside(z)
+
+    def residuals(x, y, s, z):
+        rx = q + G.T @ z
+        px = np.zeros_like(x) if P is None else P @ x
+        rx = rx + px
+        ry = np.zeros(0)
+        if m_eq:
+            rx = rx + A.T @ y
+            ry = A @ x - b
+        rz = G @ x + s - h
+        return rx, ry, rz, px
+
+    scale_x = max(1.0, float(np.linalg.norm(q)))
+    scale_p = max(1.0, float(np.linalg.norm(np.concatenate([b, h]))))
+    converged = False
+    n_done = 0
+    pobj = dobj = math.nan
+    best = (math.inf, x, y, s, z, pobj, dobj)
+    for it in range(1, max_iter + 1):
+        n_done = it
+        rx, ry, rz, px = residuals(x, y, s, z)
+        gap = float(s @ z)
+        pobj = 0.5 * float(x @ px) + float(q @ x)
+        dobj = -0.5 * float(x @ px) - float(h @ z) - (float(b @ y) if m_eq else 0.0)
+        pres = math.hypot(float(np.linalg.norm(ry)), float(np.linalg.norm(rz))) / scale_p
+        dres = float(np.linalg.norm(rx)) / scale_x
+        merit = max(pres / feastol, dres / feastol, gap / (reltol * max(1.0, abs(pobj))))
+        if not math.isfinite(merit):
+            break
+        if merit < best[0]:
+            best = (merit, x, y, s, z, pobj, dobj)
+        if merit <= 1.0:
+            converged = True
+            break
+        if merit > 1e6 * best[0] or not gap > 0:
+            break  # rounding has taken over (the residuals grow again)
+        mu = gap / cones.degree
+        try:
+            sc = _Scaling(cones, s, z)
+            kkt = _KKT(prob, sc, cones)
+        except (np.linalg.LinAlgError, FloatingPointError, ValueError):
+            break
+        lam = sc.lam
+        lam2 = cones.product(lam, lam)
+
+        residual = (rx, ry, rz)
+        _, _, dza, dsa = _direction(cones, sc, kkt, residual, -lam2)
+        a_aff = min(1.0, cones.max_step(s, dsa), cones.max_step(z, dza))
+        sigma = (max(float((s + a_aff * dsa) @ (z + a_aff * dza)), 0.0) / gap) ** 3
+        cross = cones.product(sc.apply(dsa, inverse=True), sc.apply(dza))
+        dx, dy, dz, ds = _direction(cones, sc, kkt, residual, -lam2 - cross + sigma * mu * e)
+        alpha = min(1.0, _STEP * min(cones.max_step(s, ds), cones.max_step(z, dz)))
+        if not (alpha > 0 and math.isfinite(alpha)):
+            break
+        x, y, s, z = x + alpha * dx, y + alpha * dy, s + alpha * ds, z + alpha * dz
+    _, x, y, s, z, pobj, dobj = best
+    return ConeResult(x=x, y=y, s=s, z=z, converged=converged, n_iter=n_done,
+                      primal_objective=pobj, dual_objective=dobj)

@@ -1,0 +1,164 @@
+"""Small TV problems as a second-order cone programme, for runs ADMM leaves uncertified.
+
+Private helper of :mod:`seethrough.solvers.tv`.  Every variant of Eq. 16-18 over the
+unknown cells ``keep`` is the cone QP of :mod:`seethrough.solvers._cone_ipm` in
+``x = (f, t)``:
+
+* anisotropic: ``minimise Σ_e t_e`` with ``±(D f)_e ≤ t_e`` (two rows of R₊ per
+  difference that involves an unknown cell);
+* isotropic: ``minimise Σ_k t_k`` with ``(t_k, (D_h f)_k, (D_v f)_k) ∈ Q³``;
+* ``"equality"``: ``A f = b``; ``"ball"``: ``(eps, b − A f) ∈ Q^{m+1}``;
+  ``"penalty"``: ``+ (μ/2)‖r‖²`` with ``A f − r = b``; ``nonneg``: ``f ∈ R₊``;
+
+with b (and eps) divided by max |b| first, so that the interior point method's
+tolerances are relative to the data (the problem is homogeneous; μ becomes
+μ·max |b|).  Its multipliers give the certificate's pair: ``z = u⁺ − u⁻`` of
+the two rows of each difference, or minus the (u₁, u₂) part of each cell's cone;
+``y`` minus the equality multiplier, minus the vector part of the ball's cone
+multiplier, or ``μ (b − A f)`` for the penalty.  So ``Dᵀz = Aᵀy`` (+ the bound's
+multiplier), the convention of :mod:`seethrough.solvers._tv_certificate`.
+
+Used at the end of a run that reached ``max_iter`` uncertified on at most
+``MAX_CELLS`` unknown cells: ADMM's slow tail on small problems — mostly the
+isotropic norm and penalties with large weights — where the interior point method
+needs 15-40 dense Newton steps.  Its point is made feasible by the solver's own
+projector and certified like any ADMM multiplier, so a poor answer cannot give a
+false certificate; when it does not certify, the run's result stands.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from seethrough.solvers import _cone_ipm
+from seethrough.solvers._tv_certificate import edge_matrix
+from seethrough.solvers._tv_metric_split import certified_stage
+
+MAX_CELLS = 576
+"""Largest number of unknown cells handed to the interior point method (24²; its dense
+Newton matrix has one row per cell and one per difference or cell cone)."""
+
+
+def available(s: Any) -> bool:
+    """Whether the solver state ``s`` (``tv._ADMM``) is small enough for this stage."""
+    return 0 < s.keep.size <= MAX_CELLS and s.A_eff.shape[0] > 0
+
+
+def cone_problem(s: Any) -> tuple[_cone_ipm.ConeProblem, dict]:
+    """The cone QP of the solver state ``s`` (scaled rays) and what maps its answer back.
+
+    Variables ``x = (f, t)``, and ``r`` last for the penalty."""
+    n = s.n
+    n_u = s.keep.size
+    D = edge_matrix(s.shape, s.periodic, s.keep, np.arange(2 * n))
+    A = sp.csr_array(s.A_eff)
+    m = A.shape[0]
+    scale = float(np.abs(s.b_eff).max(initial=0.0))
+    scale = scale if scale > 0 else 1.0
+    b = s.b_eff / scale
+    nonempty = np.diff(D.indptr) > 0
+    lin_blocks, lin_h = [], []
+    soc_blocks, soc_h, soc_dims = [], [], []
+    if s.isotropic:
+        cells = np.flatnonzero(nonempty[:n] | nonempty[n:])
+        n_t = cells.size
+        # Rows (t_k, (D_h f)_k, (D_v f)_k) of s = h − G x, cell after cell.
+        t_rows = -sp.identity(n_t, format="csr")
+        stacked = sp.vstack([sp.hstack([sp.csr_array((n_t, n_u)), t_rows]),
+                             sp.hstack([-D[cells], sp.csr_array((n_t, n_t))]),
+                             sp.hstack([-D[n + cells], sp.csr_array((n_t, n_t))])]).tocsr()
+        interleave = (np.arange(3)[None, :] * n_t + np.arange(n_t)[:, None]).ravel()
+        soc_blocks.append(stacked[interleave])
+        soc_h.append(np.zeros(3 * n_t))
+        soc_dims += [3] * n_t
+        maps = {"cells": cells}
+    else:
+        edges = np.flatnonzero(nonempty)
+        n_t = edges.size
+        De = D[edges]
+        eye = sp.identity(n_t, format="csr")
+        lin_blocks += [sp.hstack([De, -eye]), sp.hstack([-De, -eye])]
+        lin_h.append(np.zeros(2 * n_t))
+        maps = {"edges": edges}
+    if s.nonneg:
+        lin_blocks.append(sp.hstack([-sp.identity(n_u, format="csr"), sp.csr_array((n_u, n_t))]))
+        lin_h.append(np.zeros(n_u))
+    mu = None
+    a_eq = b_eq = P = None
+    q = np.concatenate([np.zeros(n_u), np.ones(n_t)])
+    if s.constraint == "equality":
+        a_eq = sp.hstack([A, sp.csr_array((m, n_t))]).tocsr()
+        b_eq = b
+    elif s.constraint == "ball":
+        soc_blocks.append(sp.vstack([sp.csr_array((1, n_u + n_t)),
+                                     sp.hstack([A, sp.csr_array((m, n_t))])]).tocsr())
+        soc_h.append(np.concatenate([[s.eps / scale], b]))
+        soc_dims.append(m + 1)
+    else:
+        # The residual r = A f − b as variables (A f − r = b, objective (μ/2)‖r‖²): with
+        # P = μ AᵀA instead, the linear term −μAᵀb dwarfs an objective that the data nearly
+        # fit (seen: 3e5 against 4.6), and the gap rule lost the digits that mattered.
+        mu = s.mu * scale
+        n_x = n_u + n_t + m
+        a_eq = sp.hstack([A, sp.csr_array((m, n_t)), -sp.identity(m, format="csr")]).tocsr()
+        b_eq = b
+        P = np.zeros((n_x, n_x))
+        P[np.arange(n_u + n_t, n_x), np.arange(n_u + n_t, n_x)] = mu
+        q = np.concatenate([q, np.zeros(m)])
+        lin_blocks = [sp.hstack([blk, sp.csr_array((blk.shape[0], m))]) for blk in lin_blocks]
+        soc_blocks = [sp.hstack([blk, sp.csr_array((blk.shape[0], m))]) for blk in soc_blocks]
+    n_linear = sum(blk.shape[0] for blk in lin_blocks)
+    G = sp.vstack(lin_blocks + soc_blocks).tocsr()
+    h = np.concatenate(lin_h + soc_h) if lin_h or soc_h else np.zeros(0)
+    prob = _cone_ipm.ConeProblem(q=q, G=G, h=h, n_linear=n_linear, soc_dims=soc_dims,
+                                 A=a_eq, b=b_eq, P=P)
+    maps.update(scale=scale, n_t=n_t, n_linear=n_linear, mu=mu, b=b, A=A)
+    return prob, maps
+
+
+def dual_pair(s: Any, res: _cone_ipm.ConeResult, maps: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The certificate's (z, y) from the cone multipliers (see the module docstring)."""
+    n, n_u, n_t = s.n, s.keep.size, maps["n_t"]
+    z = np.zeros(2 * n)
+    if s.isotropic:
+        cells = maps["cells"]
+        start = maps["n_linear"]
+        u = res.z[start:start + 3 * n_t].reshape(n_t, 3)
+        z[cells] = -u[:, 1]
+        z[n + cells] = -u[:, 2]
+    else:
+        z[maps["edges"]] = res.z[:n_t] - res.z[n_t:2 * n_t]
+    f = res.x[:n_u]
+    if s.constraint == "equality":
+        y = -res.y
+    elif s.constraint == "ball":
+        y = -res.z[-maps["A"].shape[0]:]
+    else:
+        y = maps["mu"] * (maps["b"] - maps["A"] @ f)
+    return z.reshape(2, *s.shape), y
+
+
+def solve_cone(s: Any, first: dict) -> dict | None:
+    """The interior point method's optimum for ``s`` after the ADMM result ``first``.
+
+    A result dict like ``tv._ADMM.run``'s (no iterations; ``info["stage"]`` is
+    ``"cone ipm"``) holding the better of the two points and bounds, or None when
+    the method fails or returns no finite point.
+    """
+    t0 = time.perf_counter()
+    prob, maps = cone_problem(s)
+    try:
+        res = _cone_ipm.solve(prob)
+    except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+        return None
+    if not (np.isfinite(res.x).all() and np.isfinite(res.z).all()
+            and np.isfinite(res.y).all()):
+        return None
+    z, y = dual_pair(s, res, maps)
+    f = res.x[:s.keep.size] * maps["scale"]
+    return certified_stage(s, first, f, z, y, stage="cone ipm", ipm_iterations=res.n_iter,
+                           ipm_converged=res.converged, ipm_seconds=time.perf_counter() - t0)

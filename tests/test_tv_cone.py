@@ -1,0 +1,177 @@
+"""The interior point method for small cone QPs, and the TV stage built on it."""
+
+from __future__ import annotations
+
+import importlib
+import warnings
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from seethrough import ConvergenceWarning
+from seethrough.solution import MAX_ITER, OPTIMAL
+from seethrough.solvers import tv
+from seethrough.solvers._cone_ipm import ConeProblem, _Cones, _Scaling, solve
+from tests.conftest import assert_at_cvxpy_optimum
+
+cp = pytest.importorskip("cvxpy")
+formulations = pytest.importorskip("formulations")
+reference = pytest.importorskip("formulations.reference")
+tv_module = importlib.import_module("seethrough.solvers.tv")
+cone_module = importlib.import_module("seethrough.solvers._tv_cone")
+
+
+def _interior(cones: _Cones, rng: np.random.Generator) -> np.ndarray:
+    return cones.shifted_inside(rng.standard_normal(cones.size))
+
+
+def test_nt_scaling_maps_z_and_s_to_the_same_point() -> None:
+    """W z = W⁻¹ s = λ (the defining property of the Nesterov-Todd scaling), W W⁻¹ = I,
+    and λ ∘ (λ ⊘ r) = r, on random interior points of R₊³ × Q³ × Q³ × Q⁵."""
+    rng = np.random.default_rng(3)
+    cones = _Cones(3, [3, 3, 5])
+    for _ in range(5):
+        s, z = _interior(cones, rng), _interior(cones, rng)
+        sc = _Scaling(cones, s, z)
+        np.testing.assert_allclose(sc.apply(z), sc.apply(s, inverse=True), atol=1e-12)
+        W = sc.block_matrix(inverse=False).toarray()
+        W_inv = sc.block_matrix(inverse=True).toarray()
+        np.testing.assert_allclose(W @ W_inv, np.eye(cones.size), atol=1e-12)
+        np.testing.assert_allclose(W @ z, sc.lam, atol=1e-12)
+        r = rng.standard_normal(cones.size)
+        np.testing.assert_allclose(cones.product(sc.lam, cones.divide(sc.lam, r)), r,
+                                   atol=1e-10)
+
+
+def test_the_step_to_the_cone_boundary_is_the_first_crossing() -> None:
+    """max_step against a fine scan of the segment u + α d on Q³."""
+    rng = np.random.default_rng(0)
+    cones = _Cones(0, [3])
+    for _ in range(200):
+        u = _interior(cones, rng)
+        d = 10.0 * rng.standard_normal(3)
+        a = cones.max_step(u, d)
+        alphas = np.linspace(0.0, min(a, 50.0) if np.isfinite(a) else 50.0, 4001)
+        pts = u[None] + alphas[:, None] * d[None]
+        outside = pts[:, 0] < np.linalg.norm(pts[:, 1:], axis=1) - 1e-9
+        assert not outside[:-1].any()  # inside up to the step
+        if np.isfinite(a):
+            assert cones.margin(u + 1.001 * a * d) < 0 <= cones.margin(u + 0.999 * a * d)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_cone_qps_match_clarabel(seed) -> None:
+    """Feasible, bounded random QPs over R₊⁶ × Q³ × Q³ × Q⁴ with two equalities (P = 0 or
+    positive definite): the same optimum as cvxpy + Clarabel."""
+    rng = np.random.default_rng(seed)
+    n, n_lin, dims = 8, 6, [3, 3, 4]
+    cones = _Cones(n_lin, dims)
+    G = rng.standard_normal((cones.size, n))
+    x_feas = rng.standard_normal(n)
+    h = G @ x_feas + _interior(cones, rng)
+    A = rng.standard_normal((2, n))
+    b = A @ x_feas
+    M = rng.standard_normal((n, n))
+    P = M.T @ M if seed % 2 else None
+    # q = Gᵀz₀ + Aᵀy₀ (minus P x for P) with z₀ interior: the dual is strictly feasible, so
+    # the problem is bounded.
+    q = -(G.T @ _interior(cones, rng)) + A.T @ rng.standard_normal(2)
+    res = solve(ConeProblem(q=q, G=sp.csr_array(G), h=h, n_linear=n_lin, soc_dims=dims,
+                            A=sp.csr_array(A), b=b, P=P))
+    x = cp.Variable(n)
+    slack = h - G @ x
+    cons = [slack[:n_lin] >= 0, A @ x == b]
+    start = n_lin
+    for d in dims:
+        cons.append(cp.SOC(slack[start], slack[start + 1:start + d]))
+        start += d
+    obj = q @ x + (0.5 * cp.quad_form(x, P) if P is not None else 0)
+    prob = cp.Problem(cp.Minimize(obj), cons)
+    prob.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    assert prob.status == "optimal"
+    assert res.converged
+    assert abs(res.primal_objective - prob.value) <= 1e-7 * max(1.0, abs(prob.value))
+    assert abs(res.dual_objective - prob.value) <= 1e-7 * max(1.0, abs(prob.value))
+    assert np.linalg.norm(A @ res.x - b) <= 1e-8 * max(1.0, np.linalg.norm(b))
+
+
+# Random problems of experiments.random_problems that ADMM alone left at max_iter = 5,000
+# (the tv_random_problems table), with the cvxpy optimum at status "optimal".
+_STALLED = [
+    (2555704464, "equality"),   # 10 × 10, isotropic, f ≥ 0, empty rays: gap 7e-6
+    (689515658, "equality"),    # 8 × 8, isotropic, f ≥ 0, a row of zero cells
+    (61707033, "ball"),         # 4 × 4, isotropic, f ≥ 0, repeated rays
+    (2344194165, "penalty"),    # 8 × 8, anisotropic, data ~1e6, μ = 1
+    (1635012692, "penalty"),    # 5 × 5, anisotropic, f ≥ 0, empty rays, data ~1e6
+    (411442793, "penalty"),     # 4 × 4, isotropic, f ≥ 0, μ = 1e6
+]
+
+
+@pytest.mark.parametrize(("seed", "constraint"), _STALLED)
+def test_problems_admm_left_uncertified_are_certified_at_the_cvxpy_optimum(seed,
+                                                                           constraint) -> None:
+    """After ``_CONE_AFTER`` iterations the interior point method takes over; its point and
+    multipliers certify tol = 1e-6 (ADMM's default stopping rule), at cvxpy's optimum."""
+    from experiments.random_problems import random_tv_problem
+
+    p = random_tv_problem(seed, constraint)
+    A, b, grid, kw = p["A"], p["b"], p["grid"], p["kwargs"]
+    out = tv(A, b, grid, **kw)
+    assert out.status == OPTIMAL
+    assert out.info["stage"] == "cone ipm"
+    assert out.n_iter == tv_module._CONE_AFTER
+    assert out.info["gap"] <= 1e-6
+    assert_at_cvxpy_optimum(out, A, b, grid, kw, rtol=1e-5)
+
+
+def test_the_slow_isotropic_nonneg_reference_problem_is_certified() -> None:
+    """fig13 16² coordinated, isotropic, f ≥ 0, equality: ADMM alone ends at max_iter =
+    3,000 uncertified (previous test module); the cone stage reaches the stored optimum."""
+    ref = reference.load("fig13-16-coordinated-noiseless")
+    sol = ref.solutions["isotropic-equality-periodic-nonneg"]
+    out = tv(ref.A, ref.b, ref.grid, max_iter=3000, **sol.kwargs)
+    assert out.status == OPTIMAL and out.info["stage"] == "cone ipm"
+    assert abs(out.objective - sol.objective) <= 1e-6 * sol.objective
+    assert out.info["lower_bound"] <= sol.objective * (1 + 1e-8)
+    assert np.linalg.norm(ref.A @ out.x.ravel() - ref.b) <= 1e-9 * np.linalg.norm(ref.b)
+    assert out.x.min() >= 0.0
+
+
+def test_a_cone_stage_that_fails_hands_back_to_admm(monkeypatch) -> None:
+    """The interior point method returns nothing: ADMM goes on from its best point for the
+    rest of max_iter and ends as without the stage (max_iter, a valid certified gap)."""
+    from experiments.random_problems import random_tv_problem
+
+    monkeypatch.setattr(cone_module, "solve_cone", lambda s, first: None)
+    p = random_tv_problem(2344194165, "penalty")
+    A, b, grid, kw = p["A"], p["b"], p["grid"], p["kwargs"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        out = tv(A, b, grid, max_iter=1500, **kw)
+    assert out.status == MAX_ITER
+    assert out.n_iter == 1500 and len(out.history) == 1500
+    ref = formulations.tv(A, b, grid, **kw)
+    assert ref.status == OPTIMAL
+    true_gap = (out.objective - ref.objective) / out.objective  # the certificate's scale
+    assert -1e-8 <= true_gap <= out.info["gap"]
+
+
+def test_a_cone_answer_that_does_not_certify_is_not_taken(monkeypatch) -> None:
+    """Multipliers with the wrong sign (a wrong answer of the method) certify nothing, and
+    the run is not reported optimal on their account."""
+    from experiments.random_problems import random_tv_problem
+
+    real = cone_module.dual_pair
+    monkeypatch.setattr(cone_module, "dual_pair",
+                        lambda s, res, maps: tuple(-v for v in real(s, res, maps)))
+    p = random_tv_problem(2344194165, "penalty")
+    A, b, grid, kw = p["A"], p["b"], p["grid"], p["kwargs"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        out = tv(A, b, grid, max_iter=1000, **kw)
+    ref = formulations.tv(A, b, grid, **kw)
+    assert out.info["lower_bound"] <= ref.objective * (1 + 1e-8)
+    assert out.info.get("stage") != "cone ipm"
+    if out.status == OPTIMAL:  # certified by ADMM's own multipliers later on
+        assert out.objective <= ref.objective * (1 + 1e-6)
