@@ -42,6 +42,7 @@ import scipy.sparse as sp
 __all__ = ["ConeProblem", "ConeResult", "solve"]
 
 _STEP = 0.99  # fraction of the step to the cone boundary
+_DENSE_CONE = 16  # cones of more rows have their part of the Newton matrix formed densely
 
 
 @dataclass
@@ -49,7 +50,10 @@ class ConeProblem:
     """The data of the cone QP above.  ``G`` and ``A`` may be sparse; ``P`` dense or None.
 
     The rows of ``G`` / ``h`` are ordered as ``K``: ``n_linear`` rows of R₊, then the
-    second-order cones, ``soc_dims`` giving their dimensions in order.
+    second-order cones, ``soc_dims`` giving their dimensions in order.  When the
+    variables from ``n_dense`` on enter ``P + GᵀW⁻²G + AᵀA`` only on its diagonal (for
+    every scaling W, e.g. epigraph variables of separate cones), say so: they are then
+    eliminated before the dense factorisation.
     """
 
     q: np.ndarray
@@ -59,7 +63,8 @@ class ConeProblem:
     soc_dims: list[int]
     A: sp.csr_array | None = None
     b: np.ndarray | None = None
-    P: np.ndarray | None = None
+    P: np.ndarray | sp.csr_array | None = None
+    n_dense: int | None = None
 
 
 @dataclass
@@ -216,13 +221,27 @@ class _Scaling:
             out[start:start + dim * cnt] = (scale * res).reshape(dim * cnt, *u.shape[1:])
         return out
 
-    def block_matrix(self, inverse: bool = True) -> sp.csr_array:
-        """W⁻¹ (or W) as a sparse block-diagonal matrix."""
+    def apply_cone(self, u: np.ndarray, group: int, index: int, inverse: bool) -> np.ndarray:
+        """W u (or W⁻¹ u) for the rows ``u`` (dim × k) of one cone of a group."""
+        beta = self.beta[group][index]
+        v = self.v[group][index].copy()
+        if inverse:
+            v[1:] *= -1.0
+            beta = 1.0 / beta
+        ju = u.copy()
+        ju[1:] *= -1.0
+        return beta * (2.0 * np.outer(v, v @ u) - ju)
+
+    def block_matrix(self, inverse: bool = True, max_dim: int | None = None) -> sp.csr_array:
+        """W⁻¹ (or W) as a sparse block-diagonal matrix (without the cones of more than
+        ``max_dim`` rows, if given)."""
         nl = self.cones.n_lin
         rows = [np.arange(nl)]
         cols = [np.arange(nl)]
         vals = [1.0 / self.d if inverse else self.d]
         for (start, dim, cnt), beta, v in zip(self.cones.groups, self.beta, self.v, strict=True):
+            if max_dim is not None and dim > max_dim:
+                continue  # left out (zero rows and columns)
             vv = v.copy()
             if inverse:
                 vv[:, 1:] *= -1.0
@@ -242,42 +261,89 @@ class _Scaling:
 
 
 class _KKT:
-    """Solves the Newton system for one scaling (factor once, solve many)."""
+    """Solves the Newton system for one scaling (factor once, solve many).
+
+    ``H = P + GᵀW⁻²G + AᵀA`` is formed sparse.  Its trailing block from variable
+    ``n_dense`` on must be diagonal (checked; else everything is dense): those
+    variables are eliminated first, and only the Schur complement on the leading
+    ``n_dense`` is factored densely.
+    """
 
     def __init__(self, prob: ConeProblem, scaling: _Scaling | None, cones: _Cones) -> None:
         self.prob, self.scaling = prob, scaling
         G = prob.G
         n = G.shape[1]
-        if scaling is None:
-            g_bar = G
-            self.w2 = None
+        k = n if prob.n_dense is None else prob.n_dense
+        # Cones of many rows (a ball of m + 1) have dense blocks of W⁻¹: their part of H
+        # is formed densely on the leading variables when they touch only those.
+        big = [(start, dim * cnt) for start, dim, cnt in cones.groups if dim > _DENSE_CONE]
+        big_rows = np.concatenate([np.arange(a, a + r) for a, r in big]) if big \
+            else np.zeros(0, dtype=np.int64)
+        g_big = G[big_rows] if big else None
+        if g_big is not None and g_big.nnz and sp.find(g_big)[1].max() >= k:
+            big, big_rows, g_big = [], np.zeros(0, dtype=np.int64), None
+        w_inv = sp.identity(G.shape[0], format="csr") if scaling is None \
+            else scaling.block_matrix(inverse=True, max_dim=_DENSE_CONE if big else None)
+        if big:
+            keep_rows = np.ones(G.shape[0], dtype=bool)
+            keep_rows[big_rows] = False
+            w_inv = w_inv[keep_rows][:, keep_rows]
+            g_bar = w_inv @ G[keep_rows]
         else:
-            g_bar = scaling.block_matrix(inverse=True) @ G
-        H = (g_bar.T @ g_bar)
-        H = H.toarray() if sp.issparse(H) else np.asarray(H)
+            g_bar = w_inv @ G
+        H = sp.csr_array(g_bar.T @ g_bar)
         if prob.P is not None:
-            H = H + prob.P
+            H = H + sp.csr_array(prob.P)
         A = prob.A
         self.has_eq = A is not None and A.shape[0] > 0
         if self.has_eq:
-            Ad = A.toarray() if sp.issparse(A) else np.asarray(A)
-            self.Ad = Ad
-            H = H + Ad.T @ Ad
-        # A tiny ridge keeps the factor defined where the problem leaves a direction free
-        # (e.g. the constants, with periodic differences and empty rays); refinement below
-        # removes its effect on solvable systems.
-        # Relative to each diagonal entry: near the optimum W⁻² spans many decades, and a
-        # ridge relative to the largest entry swamped the small ones (dual residuals grew
-        # from 1e-8 to 1e-4 over the last ten iterations of an 8 × 8 problem).
-        diag = np.diag(H).copy()
-        H[np.diag_indices(n)] += 1e-13 * np.abs(diag) + 1e-300
-        self.chol = sla.cho_factor(H, lower=True, check_finite=False)
+            self.A = sp.csr_array(A)
+            H = H + self.A.T @ self.A
+        H = sp.csr_array(H)
+        h_dd = H[k:, k:]
+        d = h_dd.diagonal()
+        if abs(h_dd).sum() > np.abs(d).sum() * (1 + 1e-15) or not (d > 0).all():
+            k = n  # not diagonal after all
+            d = np.zeros(0)
+        self.k = k
+        # Ridges relative to each diagonal entry keep the factors defined where the problem
+        # leaves a direction free (e.g. the constants, with periodic differences and empty
+        # rays); the refinement in solve() removes their effect.  (Relative to the largest
+        # entry instead, they swamped the small ones near the optimum, where W⁻² spans many
+        # decades: dual residuals grew from 1e-8 to 1e-4 on an 8 × 8 problem.)
+        self.d = d * (1 + 1e-13)
+        self.h_fd = sp.csr_array(H[:k, k:])
+        h_ff = H[:k, :k].toarray()
+        if g_big is not None:
+            for gi, (start, dim, cnt) in enumerate(cones.groups):
+                if dim <= _DENSE_CONE:
+                    continue
+                for c in range(cnt):
+                    a = start + c * dim
+                    rows = G[a:a + dim, :k].toarray()
+                    if scaling is not None:
+                        rows = scaling.apply_cone(rows, gi, c, inverse=True)
+                    h_ff += rows.T @ rows
+        if k < n:
+            h_ff -= (self.h_fd @ sp.diags_array(1.0 / self.d) @ self.h_fd.T).toarray()
+        h_ff[np.diag_indices(k)] += 1e-13 * np.abs(np.diag(h_ff)) + 1e-300
+        self.chol = sla.cho_factor(h_ff, lower=True, check_finite=False)
         if self.has_eq:
-            X = sla.cho_solve(self.chol, Ad.T, check_finite=False)
-            S = Ad @ X
+            X = self._solve_h(self.A.T.toarray())
+            S = self.A @ X
             S[np.diag_indices_from(S)] *= 1.0 + 1e-13
             self.schur = sla.cho_factor(S, lower=True, check_finite=False)
             self.X = X
+
+    def _solve_h(self, r: np.ndarray) -> np.ndarray:
+        """H⁻¹ r (r a vector or a matrix) by the block elimination above."""
+        k = self.k
+        if k == r.shape[0]:
+            return sla.cho_solve(self.chol, r, check_finite=False)
+        dd = self.d[:, None] if r.ndim == 2 else self.d
+        u_d = r[k:] / dd
+        x_f = sla.cho_solve(self.chol, r[:k] - self.h_fd @ u_d, check_finite=False)
+        return np.concatenate([x_f, u_d - (self.h_fd.T @ x_f) / dd])
 
     def _w2_inv(self, u: np.ndarray) -> np.ndarray:
         if self.scaling is None:
@@ -293,13 +359,13 @@ class _KKT:
         G = self.prob.G
         r1 = rx + G.T @ self._w2_inv(rz)
         if self.has_eq:
-            r1 = r1 + self.Ad.T @ ry
-            u = sla.cho_solve(self.chol, r1, check_finite=False)
-            dy = sla.cho_solve(self.schur, self.Ad @ u - ry, check_finite=False)
+            r1 = r1 + self.A.T @ ry
+            u = self._solve_h(r1)
+            dy = sla.cho_solve(self.schur, self.A @ u - ry, check_finite=False)
             dx = u - self.X @ dy
         else:
             dy = np.zeros(0)
-            dx = sla.cho_solve(self.chol, r1, check_finite=False)
+            dx = self._solve_h(r1)
         dz = self._w2_inv(G @ dx - rz)
         return dx, dy, dz
 
@@ -312,8 +378,8 @@ class _KKT:
             if prob.P is not None:
                 ex = ex - prob.P @ dx
             if self.has_eq:
-                ex = ex - self.Ad.T @ dy
-                ey = ry - self.Ad @ dx
+                ex = ex - self.A.T @ dy
+                ey = ry - self.A @ dx
             else:
                 ey = ry
             ez = rz - (prob.G @ dx - self._w2(dz))

@@ -103,11 +103,9 @@ def cone_problem(s: Any) -> tuple[_cone_ipm.ConeProblem, dict]:
         # P = μ AᵀA instead, the linear term −μAᵀb dwarfs an objective that the data nearly
         # fit (seen: 3e5 against 4.6), and the gap rule lost the digits that mattered.
         mu = s.mu * scale
-        n_x = n_u + n_t + m
         a_eq = sp.hstack([A, sp.csr_array((m, n_t)), -sp.identity(m, format="csr")]).tocsr()
         b_eq = b
-        P = np.zeros((n_x, n_x))
-        P[np.arange(n_u + n_t, n_x), np.arange(n_u + n_t, n_x)] = mu
+        P = sp.diags_array(np.concatenate([np.zeros(n_u + n_t), np.full(m, mu)])).tocsr()
         q = np.concatenate([q, np.zeros(m)])
         lin_blocks = [sp.hstack([blk, sp.csr_array((blk.shape[0], m))]) for blk in lin_blocks]
         soc_blocks = [sp.hstack([blk, sp.csr_array((blk.shape[0], m))]) for blk in soc_blocks]
@@ -115,7 +113,7 @@ def cone_problem(s: Any) -> tuple[_cone_ipm.ConeProblem, dict]:
     G = sp.vstack(lin_blocks + soc_blocks).tocsr()
     h = np.concatenate(lin_h + soc_h) if lin_h or soc_h else np.zeros(0)
     prob = _cone_ipm.ConeProblem(q=q, G=G, h=h, n_linear=n_linear, soc_dims=soc_dims,
-                                 A=a_eq, b=b_eq, P=P)
+                                 A=a_eq, b=b_eq, P=P, n_dense=n_u)
     maps.update(scale=scale, n_t=n_t, n_linear=n_linear, mu=mu, b=b, A=A)
     return prob, maps
 

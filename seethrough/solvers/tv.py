@@ -320,6 +320,19 @@ def tv(
     quiet machine: 16² in 0.06 s against 0.18-0.21 s for the ADMM stages, 32²
     in 0.25-0.26 s against 0.30-0.33 s, at the exact vertex.
 
+    **Small cone programmes.**  Problems of every variant with at most
+    ``_tv_cone.MAX_CELLS`` unknown cells that ``_CONE_AFTER`` = 500 iterations
+    (when ``max_iter`` is larger) leave uncertified go to a primal-dual
+    interior point method for second-order cone QPs (Nesterov-Todd scaling,
+    Mehrotra's predictor-corrector, after Vandenberghe's account of CVXOPT;
+    ``seethrough.solvers._cone_ipm``); its point and multipliers are certified
+    here like ADMM's (``info["stage"] == "cone ipm"``), and if they do not
+    certify, ADMM goes on from its best point for the rest of ``max_iter``.
+    This is ADMM's slow tail on small problems: of the 600 random problems
+    of ``experiments.random_problems`` (4 × 4 to 16 × 16, every variant and
+    corner case) 16 ended at max_iter = 5,000 after 0.5-2.2 s; each now
+    certifies in 0.13-0.46 s (10-30 Newton steps of 0.02-0.3 s in all).
+
     **Support identification and polishing.**  Every 10 iterations (backing
     off geometrically), the differences that ADMM's shrinkage sets to zero
     (for the isotropic norm: the cells whose whole gradient it sets to zero)
