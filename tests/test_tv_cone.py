@@ -175,3 +175,20 @@ def test_a_cone_answer_that_does_not_certify_is_not_taken(monkeypatch) -> None:
     assert out.info.get("stage") != "cone ipm"
     if out.status == OPTIMAL:  # certified by ADMM's own multipliers later on
         assert out.objective <= ref.objective * (1 + 1e-6)
+
+
+def test_noiseless_isotropic_nonneg_data_at_28_squared_are_certified() -> None:
+    """28² random rays at 15 %, isotropic, f ≥ 0, equality: ADMM's stages ended at
+    max_iter = 5,000 uncertified (0.9 s); above ``QUICK_CELLS`` the cone stage starts after
+    ``_CONE_AFTER_LARGE`` iterations and reaches cvxpy's optimum."""
+    from tests.conftest import random_fig13_instance
+
+    grid, A, b = random_fig13_instance(28, 0)
+    kw = {"norm": "isotropic", "nonneg": True}
+    assert grid.n > cone_module.QUICK_CELLS
+    out = tv(A, b, grid, **kw)
+    assert out.status == OPTIMAL and out.info["stage"] == "cone ipm"
+    assert out.n_iter == tv_module._CONE_AFTER_LARGE
+    assert out.x.min() >= 0.0
+    assert np.linalg.norm(A @ out.x.ravel() - b) <= 1e-9 * np.linalg.norm(b)
+    assert_at_cvxpy_optimum(out, A, b, grid, kw, rtol=1e-5)

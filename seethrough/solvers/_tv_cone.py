@@ -18,8 +18,9 @@ the two rows of each difference, or minus the (u₁, u₂) part of each cell's c
 multiplier, or ``μ (b − A f)`` for the penalty.  So ``Dᵀz = Aᵀy`` (+ the bound's
 multiplier), the convention of :mod:`seethrough.solvers._tv_certificate`.
 
-Used at the end of a run that reached ``max_iter`` uncertified on at most
-``MAX_CELLS`` unknown cells: ADMM's slow tail on small problems — mostly the
+Used once ADMM has spent ``tv._CONE_AFTER`` iterations (``tv._CONE_AFTER_LARGE`` above
+``QUICK_CELLS``) uncertified on at most ``MAX_CELLS`` unknown cells: ADMM's slow tail
+on small problems — mostly the
 isotropic norm and penalties with large weights — where the interior point method
 needs 15-40 dense Newton steps.  Its point is made feasible by the solver's own
 projector and certified like any ADMM multiplier, so a poor answer cannot give a
@@ -38,9 +39,15 @@ from seethrough.solvers import _cone_ipm
 from seethrough.solvers._tv_certificate import edge_matrix
 from seethrough.solvers._tv_metric_split import certified_stage
 
-MAX_CELLS = 576
-"""Largest number of unknown cells handed to the interior point method (24²; its dense
-Newton matrix has one row per cell and one per difference or cell cone)."""
+MAX_CELLS = 1024
+"""Largest number of unknown cells handed to the interior point method (32²: its dense
+Newton matrix has a row per unknown cell).  Measured on random rays at 15 % (every
+variant, noiseless or σ₀ = 0.1), the method alone against ADMM's whole solve: 12²-24²
+0.06-0.5 s against 0.05-0.35 s; 28² 0.38-0.70 s against 0.14-0.52 s; 32² 0.74-1.64 s
+against 0.15-0.43 s, and where ADMM ends at max_iter = 5,000 (isotropic, f ≥ 0,
+noiseless: 0.9-1.0 s) 0.6-1.3 s.  Hence the stage waits longer above ``QUICK_CELLS``."""
+QUICK_CELLS = 576
+"""Up to this many unknown cells (24²) the method costs about what ADMM does."""
 
 
 def available(s: Any) -> bool:

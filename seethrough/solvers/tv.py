@@ -108,6 +108,7 @@ _CONE_FALLBACK = True
 leave uncertified are handed to the interior point method of ``_tv_cone``, whose point and
 multipliers are certified here."""
 _CONE_AFTER = 500
+_CONE_AFTER_LARGE = 2000  # ... above _tv_cone.QUICK_CELLS unknown cells (dearer Newton steps)
 _RELAX_CAP = 300
 """... and the relaxation without f ≥ 0 runs at most this many iterations before it
 (measured at 64² random rays, a ball of σ₀ = 0.01: with the default budget, max_iter / 4
@@ -321,8 +322,9 @@ def tv(
     in 0.25-0.26 s against 0.30-0.33 s, at the exact vertex.
 
     **Small cone programmes.**  Problems of every variant with at most
-    ``_tv_cone.MAX_CELLS`` unknown cells that ``_CONE_AFTER`` = 500 iterations
-    (when ``max_iter`` is larger) leave uncertified go to a primal-dual
+    ``_tv_cone.MAX_CELLS`` = 1,024 unknown cells that ``_CONE_AFTER`` = 500
+    iterations (2,000 above 576 cells; when ``max_iter`` is larger) leave
+    uncertified go to a primal-dual
     interior point method for second-order cone QPs (Nesterov-Todd scaling,
     Mehrotra's predictor-corrector, after Vandenberghe's account of CVXOPT;
     ``seethrough.solvers._cone_ipm``); its point and multipliers are certified
@@ -431,9 +433,11 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
             "use a coarser grid or fewer rays", RuntimeWarning, stacklevel=3)
     result = None
     # Small problems go to the interior point method of _tv_cone once ADMM has spent
-    # _CONE_AFTER iterations on them uncertified (ADMM goes on if that does not certify).
-    cone = _CONE_FALLBACK and max_iter > _CONE_AFTER and tv_cone.available(solver)
-    stage_iter = min(max_iter, _CONE_AFTER) if cone else max_iter
+    # _CONE_AFTER (_CONE_AFTER_LARGE) iterations on them uncertified (ADMM goes on if
+    # that does not certify).
+    wait = _CONE_AFTER if solver.keep.size <= tv_cone.QUICK_CELLS else _CONE_AFTER_LARGE
+    cone = _CONE_FALLBACK and max_iter > wait and tv_cone.available(solver)
+    stage_iter = min(max_iter, wait) if cone else max_iter
     if nonneg and max_iter > 0:
         # Solve the relaxation without f >= 0 first: when its certified optimum is
         # non-negative it is optimal for the constrained problem too (λ = 0 is a valid
