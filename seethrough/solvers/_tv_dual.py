@@ -37,13 +37,16 @@ most of a step."""
 
 
 def dual_field(s: Any, x: np.ndarray, *, n_iter: int = 200, refit_every: int = 1,
-               g: np.ndarray | None = None, z0: np.ndarray | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
+               g: np.ndarray | None = None, z0: np.ndarray | None = None,
+               momentum: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(z, y)`` (scaled units of the solver state ``s``) for the primal point ``x``.
 
     ``g`` replaces ``D x`` as the gradient whose zeros and directions define
     ∂TV (ADMM's shrunk differences, which have exact zeros).  ``z0`` (a field
-    returned by an earlier call for the same ``x``) continues from it.
+    returned by an earlier call for the same ``x``) continues from it; with the
+    same ``momentum`` dict passed to both calls, FISTA's extrapolated point and
+    step count carry over too, so that 50 + 50 steps are the 100 of one call
+    (a restart from z0 alone cost the 64² coordinated benchmark 12 %).
     """
     periodic, keep = s.periodic, s.keep
     if g is None:
@@ -88,6 +91,8 @@ def dual_field(s: Any, x: np.ndarray, *, n_iter: int = 200, refit_every: int = 1
 
     z = fixed_z.copy() if z0 is None else project(z0)
     zk, t = z.copy(), 1.0
+    if momentum is not None and "zk" in momentum:
+        zk, t = momentum["zk"], momentum["t"]
     step = 1.0 / 8.0  # 1 / ‖D‖² for the 2-D forward differences
     ny, nx = s.shape
     gram = getattr(s.fit, "gram", None) if y_fixed is None else None
@@ -100,11 +105,13 @@ def dual_field(s: Any, x: np.ndarray, *, n_iter: int = 200, refit_every: int = 1
         # the explicit inverse: with the factor they cost 0.10 ms against 0.05 at
         # m = 614, so 100 steps lose 5 ms where making the inverse costs 10-12 ms.
         slots = np.empty(0, np.int64) if gram.slots is None else gram.slots.astype(np.int64)
-        _fista_equality(z, zk, n_iter, np.ascontiguousarray(free),
-                        np.ascontiguousarray(fixed_z, dtype=float), step, periodic,
-                        s.isotropic, *_unsigned_csr(s.fit, "A"), *_unsigned_csr(s.fit, "AT"),
-                        gram.M.reshape(-1, order="F"), gram.M.shape[0], gram.explicit,
-                        slots, keep.astype(np.int64))
+        t = _fista_equality(z, zk, n_iter, t, np.ascontiguousarray(free),
+                            np.ascontiguousarray(fixed_z, dtype=float), step, periodic,
+                            s.isotropic, *_unsigned_csr(s.fit, "A"),
+                            *_unsigned_csr(s.fit, "AT"), gram.M.reshape(-1, order="F"),
+                            gram.M.shape[0], gram.explicit, slots, keep.astype(np.int64))
+        if momentum is not None:
+            momentum.update(zk=zk, t=t)
         return z, fit_y(z)
     y = fit_y(z)
     aty = s.AT_eff @ y
@@ -127,6 +134,8 @@ def dual_field(s: Any, x: np.ndarray, *, n_iter: int = 200, refit_every: int = 1
         dual_field_step(zk, z, full.reshape(ny, nx), free_c, fixed_c, step,
                         (t - 1.0) / t_new, periodic, s.isotropic)
         t = t_new
+    if momentum is not None:
+        momentum.update(zk=zk, t=t)
     return z, fit_y(z)
 
 
@@ -218,10 +227,11 @@ def _cholesky_solve(u_flat, m, r, out):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _fista_equality(z, zk, n_iter, free, fixed, step, periodic, isotropic, a_ptr, a_idx,
+def _fista_equality(z, zk, n_iter, t, free, fixed, step, periodic, isotropic, a_ptr, a_idx,
                     a_val, at_ptr, at_idx, at_val, gram_flat, mg, explicit, slots,
                     keep):  # pragma: no cover - compiled
-    """The loop of :func:`dual_field` for the equality constraint, in place on z and zk.
+    """The loop of :func:`dual_field` for the equality constraint, in place on z and zk,
+    from the momentum count ``t``; returns the count reached.
 
     Each step: u = (Dᵀ zk)_u, y = (AAᵀ)⁻¹ A u, then the projected gradient step on
     ½‖u − Aᵀy‖² with momentum.  ``gram_flat`` is the m_g × m_g upper triangle (Fortran
@@ -241,7 +251,6 @@ def _fista_equality(z, zk, n_iter, free, fixed, step, periodic, isotropic, a_ptr
     h_out = np.empty(mg)
     y = np.empty(m)
     aty = np.empty(n_u)
-    t = 1.0
     for _ in range(n_iter):
         adjoint_into(zk, periodic, div)
         for i in range(n_u):
@@ -269,3 +278,4 @@ def _fista_equality(z, zk, n_iter, free, fixed, step, periodic, isotropic, a_ptr
         dual_field_step(zk, z, full, free, fixed, step, (t - 1.0) / t_new, periodic,
                         isotropic)
         t = t_new
+    return t

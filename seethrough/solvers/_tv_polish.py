@@ -49,6 +49,13 @@ _FISTA_GO = 0.9
 # coordinated, 100 certify the first face (ADMM iteration 10, gap 3e-12); 50 certify at
 # iteration 20; 20 leave gaps of 1e-3.
 _FISTA_ISO = 100
+_FISTA_ISO_CHECKS = (50, _FISTA_ISO)
+_EARLY_CHECK_ROWS = 1024
+"""Steps at which the isotropic face's field is tried, the first only with more rays than
+``_EARLY_CHECK_ROWS`` (each step solves with the m × m Gram matrix, the check costs about
+one pass over the grid's certificate): measured on the coordinated benchmark, interleaved,
+128² (2,458 rays) 0.39-0.45 s against 0.62-0.71 s with the 100 alone; 64² (614 rays),
+where the 50 do not certify, 0.041-0.044 s against 0.036-0.038 s."""
 _ISO_GO_ON = 0.5
 # ... and another 200 when the 100 leave the gap within 1 % but above tol (at the default
 # tol = 1e-6 they reach 1e-4-1e-6 only: 64² coordinated reference problem, periodic /
@@ -268,11 +275,17 @@ def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
             z_in = np.clip(z, -1.0, 1.0)
         yield z_in.ravel()
         if _FISTA and (s.isotropic or gap_seen[0] <= _FISTA_GO):
-            z_f = dual_field(s, x, n_iter=_FISTA, z0=z_in)[0]
+            momentum: dict = {}
+            z_f = dual_field(s, x, n_iter=_FISTA, z0=z_in, momentum=momentum)[0]
             yield z_f.ravel()
             if s.isotropic and gap_seen[0] <= _ISO_GO_ON:
-                z_f = dual_field(s, x, n_iter=_FISTA_ISO - _FISTA, z0=z_f)[0]
-                yield z_f.ravel()
+                done = _FISTA
+                early = s.A_eff.shape[0] > _EARLY_CHECK_ROWS
+                for target in _FISTA_ISO_CHECKS if early else (_FISTA_ISO,):
+                    z_f = dual_field(s, x, n_iter=target - done, z0=z_f,
+                                     momentum=momentum)[0]
+                    done = target
+                    yield z_f.ravel()
                 if gap_seen[0] <= _ISO_CLOSE:
                     yield dual_field(s, x, n_iter=_FISTA_ISO_MORE, z0=z_f)[0].ravel()
 
