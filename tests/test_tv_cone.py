@@ -192,3 +192,36 @@ def test_noiseless_isotropic_nonneg_data_at_28_squared_are_certified() -> None:
     assert out.x.min() >= 0.0
     assert np.linalg.norm(A @ out.x.ravel() - b) <= 1e-9 * np.linalg.norm(b)
     assert_at_cvxpy_optimum(out, A, b, grid, kw, rtol=1e-5)
+
+
+@pytest.mark.parametrize("constraint", ["equality", "ball", "penalty"])
+def test_random_corner_cases_through_the_cone_stage_against_cvxpy(monkeypatch,
+                                                                 constraint) -> None:
+    """The stage forced after 10 iterations on 15 random problems of each constraint
+    (4² to 16²: repeated, empty and zero-cell-only rays, zero masks, data scaled by 1e±6,
+    contradictory data): no certified bound above cvxpy's optimum, no certified objective
+    above it by more than 1e-5, every problem cvxpy solves is certified, and most of them
+    by this stage."""
+    from experiments.random_problems import random_tv_problem
+
+    monkeypatch.setattr(tv_module, "_CONE_AFTER", 10)
+    monkeypatch.setattr(tv_module, "_CONE_AFTER_LARGE", 10)
+    through, solved = 0, 0
+    for seed in range(1000, 1015):
+        p = random_tv_problem(seed, constraint)
+        A, b, grid, kw = p["A"], p["b"], p["grid"], p["kwargs"]
+        out = tv(A, b, grid, **kw)
+        try:
+            ref = formulations.tv(A, b, grid, **kw)
+        except formulations.InfeasibleProblemError:
+            assert out.status == "infeasible"
+            continue
+        if ref.status != OPTIMAL:
+            continue  # optimal_inaccurate: no verdict
+        solved += 1
+        assert out.status == OPTIMAL, seed
+        # (Problems decided at once, f = 0 with TV 0, carry no bound.)
+        assert out.info.get("lower_bound", 0.0) <= ref.objective * (1 + 1e-8) + 1e-12, seed
+        assert out.objective - ref.objective <= 1e-5 * abs(ref.objective), seed
+        through += out.info.get("stage") == "cone ipm"
+    assert solved >= 8 and through >= solved // 2
