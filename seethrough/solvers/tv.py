@@ -629,10 +629,12 @@ def _cone_stage(solver, result: dict, *, max_iter: int, callback) -> dict:
     if rescued is not None and rescued["converged"]:
         return _merge(result, rescued)
     left = max_iter - result["n_iter"]
-    x_held = result["x"]
-    if left <= 0 or not (np.isfinite(x_held).all() and solver.feasible(x_held)):
+    if left <= 0:
         return result
-    more = solver.run(x0=x_held, max_iter=left,
+    x_held = result["x"]
+    # (With no feasible point held yet, e.g. a ball ADMM has not reached in these
+    # iterations, the run goes on from its last point all the same.)
+    more = solver.run(x0=x_held if np.isfinite(x_held).all() else None, max_iter=left,
                       callback=_offset_callback(callback, result["n_iter"]))
     earlier = dict(result)
     merged = _merge(result, more)
