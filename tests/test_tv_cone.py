@@ -225,3 +225,22 @@ def test_random_corner_cases_through_the_cone_stage_against_cvxpy(monkeypatch,
         assert out.objective - ref.objective <= 1e-5 * abs(ref.objective), seed
         through += out.info.get("stage") == "cone ipm"
     assert solved >= 8 and through >= solved // 2
+
+
+def test_the_stage_is_offered_only_to_small_problems() -> None:
+    """Unknown cells up to MAX_CELLS; rays up to MAX_ROWS for the ball and the penalty (the
+    equality's kept rows are bounded by the cells)."""
+    from types import SimpleNamespace
+
+    def state(cells, rows, constraint):
+        return SimpleNamespace(keep=np.arange(cells), A_eff=sp.csr_array((rows, cells)),
+                               constraint=constraint)
+
+    top, rows = cone_module.MAX_CELLS, cone_module.MAX_ROWS
+    assert cone_module.available(state(top, 10, "penalty"))
+    assert not cone_module.available(state(top + 1, 10, "penalty"))
+    assert not cone_module.available(state(top, 0, "equality"))
+    assert cone_module.available(state(64, rows, "ball"))
+    assert not cone_module.available(state(64, rows + 1, "ball"))
+    assert not cone_module.available(state(64, rows + 1, "penalty"))
+    assert cone_module.available(state(64, rows + 1, "equality"))

@@ -50,9 +50,17 @@ QUICK_CELLS = 576
 """Up to this many unknown cells (24²) the method costs about what ADMM does."""
 
 
+MAX_ROWS = 2048
+"""... and of rays for the ball and the penalty (the equality keeps at most one
+independent row per unknown cell): the ball's cone has m + 1 dense rows of the Newton
+matrix, the penalty's residual variables an m × m Schur complement (32 MB at 2,048)."""
+
+
 def available(s: Any) -> bool:
     """Whether the solver state ``s`` (``tv._ADMM``) is small enough for this stage."""
-    return 0 < s.keep.size <= MAX_CELLS and s.A_eff.shape[0] > 0
+    m = s.A_eff.shape[0]
+    return 0 < s.keep.size <= MAX_CELLS and 0 < m and (s.constraint == "equality"
+                                                       or m <= MAX_ROWS)
 
 
 def cone_problem(s: Any) -> tuple[_cone_ipm.ConeProblem, dict]:
