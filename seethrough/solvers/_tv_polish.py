@@ -275,10 +275,13 @@ def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
             z_in = np.clip(z, -1.0, 1.0)
         yield z_in.ravel()
         if _FISTA and (s.isotropic or gap_seen[0] <= _FISTA_GO):
-            momentum: dict = {}
-            z_f = dual_field(s, x, n_iter=_FISTA, z0=z_in, momentum=momentum)[0]
+            z_f = dual_field(s, x, n_iter=_FISTA, z0=z_in)[0]
             yield z_f.ravel()
             if s.isotropic and gap_seen[0] <= _ISO_GO_ON:
+                # FISTA restarts here (as it always did after its first 20 steps; carrying
+                # the momentum over measured the same at 64² and 128² coordinated) and
+                # keeps it between the later checks.
+                momentum: dict = {}
                 done = _FISTA
                 early = s.A_eff.shape[0] > _EARLY_CHECK_ROWS
                 for target in _FISTA_ISO_CHECKS if early else (_FISTA_ISO,):
