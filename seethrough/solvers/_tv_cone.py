@@ -20,11 +20,10 @@ multiplier), the convention of :mod:`seethrough.solvers._tv_certificate`.
 
 Used once ADMM has spent ``tv._CONE_AFTER`` iterations (``tv._CONE_AFTER_LARGE`` above
 ``QUICK_CELLS``) uncertified on at most ``MAX_CELLS`` unknown cells: ADMM's slow tail
-on small problems — mostly the
-isotropic norm and penalties with large weights — where the interior point method
-needs 15-40 dense Newton steps.  Its point is made feasible by the solver's own
-projector and certified like any ADMM multiplier, so a poor answer cannot give a
-false certificate; when it does not certify, the run's result stands.
+on small problems (mostly the isotropic norm and penalties with data of 1e±6), where
+the interior point method needs 10-30 dense Newton steps.  Its point is made feasible
+by the solver's own projector and certified like any ADMM multiplier, so a poor answer
+cannot give a false certificate; when it does not certify, ADMM goes on.
 """
 
 from __future__ import annotations
@@ -48,8 +47,6 @@ against 0.15-0.43 s, and where ADMM ends at max_iter = 5,000 (isotropic, f ≥ 0
 noiseless: 0.9-1.0 s) 0.6-1.3 s.  Hence the stage waits longer above ``QUICK_CELLS``."""
 QUICK_CELLS = 576
 """Up to this many unknown cells (24²) the method costs about what ADMM does."""
-
-
 MAX_ROWS = 2048
 """... and of rays for the ball and the penalty (the equality keeps at most one
 independent row per unknown cell): the ball's cone has m + 1 dense rows of the Newton
