@@ -111,7 +111,7 @@ _STALLED = [
 @pytest.mark.parametrize(("seed", "constraint"), _STALLED)
 def test_problems_admm_left_uncertified_are_certified_at_the_cvxpy_optimum(seed,
                                                                            constraint) -> None:
-    """After ``_CONE_AFTER`` iterations the interior point method takes over; its point and
+    """After 500 iterations (at most 144 cells) the interior point method takes over; its point and
     multipliers certify tol = 1e-6 (ADMM's default stopping rule), at cvxpy's optimum."""
     from experiments.random_problems import random_tv_problem
 
@@ -120,7 +120,7 @@ def test_problems_admm_left_uncertified_are_certified_at_the_cvxpy_optimum(seed,
     out = tv(A, b, grid, **kw)
     assert out.status == OPTIMAL
     assert out.info["stage"] == "cone ipm"
-    assert out.n_iter == tv_module._CONE_AFTER
+    assert grid[0] * grid[1] <= 144 and out.n_iter == cone_module.wait(grid[0] * grid[1]) == 500
     assert out.info["gap"] <= 1e-6
     assert_at_cvxpy_optimum(out, A, b, grid, kw, rtol=1e-5)
 
@@ -179,16 +179,16 @@ def test_a_cone_answer_that_does_not_certify_is_not_taken(monkeypatch) -> None:
 
 def test_noiseless_isotropic_nonneg_data_at_28_squared_are_certified() -> None:
     """28² random rays at 15 %, isotropic, f ≥ 0, equality: ADMM's stages ended at
-    max_iter = 5,000 uncertified (0.9 s); above ``QUICK_CELLS`` the cone stage starts after
-    ``_CONE_AFTER_LARGE`` iterations and reaches cvxpy's optimum."""
+    max_iter = 5,000 uncertified (0.9 s); above 576 cells the cone stage comes at the end
+    of the run and reaches cvxpy's optimum."""
     from tests.conftest import random_fig13_instance
 
     grid, A, b = random_fig13_instance(28, 0)
     kw = {"norm": "isotropic", "nonneg": True}
-    assert grid.n > cone_module.QUICK_CELLS
+    assert cone_module.wait(grid.n) is None
     out = tv(A, b, grid, **kw)
     assert out.status == OPTIMAL and out.info["stage"] == "cone ipm"
-    assert out.n_iter == tv_module._CONE_AFTER_LARGE
+    assert out.n_iter == 5000  # the default max_iter, spent
     assert out.x.min() >= 0.0
     assert np.linalg.norm(A @ out.x.ravel() - b) <= 1e-9 * np.linalg.norm(b)
     assert_at_cvxpy_optimum(out, A, b, grid, kw, rtol=1e-5)
@@ -204,8 +204,7 @@ def test_random_corner_cases_through_the_cone_stage_against_cvxpy(monkeypatch,
     by this stage."""
     from experiments.random_problems import random_tv_problem
 
-    monkeypatch.setattr(tv_module, "_CONE_AFTER", 10)
-    monkeypatch.setattr(tv_module, "_CONE_AFTER_LARGE", 10)
+    monkeypatch.setattr(cone_module, "wait", lambda cells: 10)
     through, solved = 0, 0
     for seed in range(1000, 1015):
         p = random_tv_problem(seed, constraint)

@@ -24,7 +24,7 @@ tv_module = importlib.import_module("seethrough.solvers.tv")
 
 @pytest.fixture(autouse=True)
 def _without_the_lp_and_cone_stages(monkeypatch):
-    """The small problems here would go to HiGHS (``_tv_lp``) or, after ``_CONE_AFTER``
+    """The small problems here would go to HiGHS (``_tv_lp``) or, after ``_tv_cone.wait``
     iterations, to the interior point method (``_tv_cone``): this module tests the ADMM
     stages."""
     monkeypatch.setattr(tv_module, "_LP_VERTEX", False)

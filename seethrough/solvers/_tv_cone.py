@@ -18,8 +18,8 @@ the two rows of each difference, or minus the (u₁, u₂) part of each cell's c
 multiplier, or ``μ (b − A f)`` for the penalty.  So ``Dᵀz = Aᵀy`` (+ the bound's
 multiplier), the convention of :mod:`seethrough.solvers._tv_certificate`.
 
-Used once ADMM has spent ``tv._CONE_AFTER`` iterations (``tv._CONE_AFTER_LARGE`` above
-``QUICK_CELLS``) uncertified on at most ``MAX_CELLS`` unknown cells: ADMM's slow tail
+Used once ADMM has spent ``wait(cells)`` iterations uncertified on at most ``MAX_CELLS``
+unknown cells (above 576, only at the end of a run that reached ``max_iter``): ADMM's slow tail
 on small problems (mostly the isotropic norm and penalties with data of 1e±6), where
 the interior point method needs 10-30 dense Newton steps.  Its point is made feasible
 by the solver's own projector and certified like any ADMM multiplier, so a poor answer
@@ -40,13 +40,29 @@ from seethrough.solvers._tv_metric_split import certified_stage
 
 MAX_CELLS = 1024
 """Largest number of unknown cells handed to the interior point method (32²: its dense
-Newton matrix has a row per unknown cell).  Measured on random rays at 15 % (every
-variant, noiseless or σ₀ = 0.1), the method alone against ADMM's whole solve: 12²-24²
-0.06-0.5 s against 0.05-0.35 s; 28² 0.38-0.70 s against 0.14-0.52 s; 32² 0.74-1.64 s
-against 0.15-0.43 s, and where ADMM ends at max_iter = 5,000 (isotropic, f ≥ 0,
-noiseless: 0.9-1.0 s) 0.6-1.3 s.  Hence the stage waits longer above ``QUICK_CELLS``."""
-QUICK_CELLS = 576
-"""Up to this many unknown cells (24²) the method costs about what ADMM does."""
+Newton matrix has a row per unknown cell)."""
+WAITS = ((144, 500), (256, 1000), (576, 2000))
+"""ADMM iterations before the stage, by the most unknown cells they apply to: about as
+many as cost what the method does, so that a run which would have certified soon after
+costs at most about twice as much, and a stalled one is not left to ``max_iter``.
+Measured on random rays at 15 % (every variant, noiseless or σ₀ = 0.1), the method
+alone: 12² 0.06-0.11 s, 16² 0.09-0.22 s, 24² 0.22-0.46 s, against ADMM's 0.19-0.23 ms
+per iteration there; 32² 0.74-1.64 s, 3,000-8,000 iterations' worth (a 32² ball that
+ADMM certified at iteration 4,100 in 0.67 s took 1.36 s with the stage after 2,000).
+Above the last entry the stage runs only when ``max_iter`` is spent (noiseless
+isotropic f ≥ 0 data at 28²-32²: max_iter = 5,000 in 0.9-1.0 s, then the method in
+0.6-1.3 s)."""
+
+
+def wait(cells: int) -> int | None:
+    """ADMM iterations before the stage for ``cells`` unknown cells (``WAITS``), or None:
+    only at the end of the run."""
+    for top, iterations in WAITS:
+        if cells <= top:
+            return iterations
+    return None
+
+
 MAX_ROWS = 2048
 """... and of rays for the ball and the penalty (the equality keeps at most one
 independent row per unknown cell): the ball's cone has m + 1 dense rows of the Newton

@@ -104,11 +104,12 @@ _LP_VERTEX = True
 first 100 iterations (or, with f ≥ 0, the relaxation) have not certified go to HiGHS's
 LP solver, whose point and duals are certified here (``_tv_lp``)."""
 _CONE_FALLBACK = True
-"""Problems of at most ``_tv_cone.MAX_CELLS`` unknown cells that ``_CONE_AFTER`` iterations
-leave uncertified are handed to the interior point method of ``_tv_cone``, whose point and
-multipliers are certified here."""
-_CONE_AFTER = 500
-_CONE_AFTER_LARGE = 2000  # ... above _tv_cone.QUICK_CELLS unknown cells (dearer Newton steps)
+"""Problems of at most ``_tv_cone.MAX_CELLS`` unknown cells that ``_tv_cone.wait(cells)``
+iterations leave uncertified are handed to the interior point method of ``_tv_cone``, whose
+point and multipliers are certified here."""
+_CONE_END_MIN = 2000
+"""Where the stage comes only at the end of a run, it does so when ``max_iter`` is at least
+this (a smaller cap is a budget the caller chose)."""
 _RELAX_CAP = 300
 """... and the relaxation without f ≥ 0 runs at most this many iterations before it
 (measured at 64² random rays, a ball of σ₀ = 0.01: with the default budget, max_iter / 4
@@ -322,9 +323,9 @@ def tv(
     in 0.25-0.26 s against 0.30-0.33 s, at the exact vertex.
 
     **Small cone programmes.**  Problems of every variant with at most
-    ``_tv_cone.MAX_CELLS`` = 1,024 unknown cells that ``_CONE_AFTER`` = 500
-    iterations (2,000 above 576 cells; when ``max_iter`` is larger) leave
-    uncertified go to a primal-dual
+    ``_tv_cone.MAX_CELLS`` = 1,024 unknown cells that 500 iterations (1,000 above
+    144 cells, 2,000 above 256; when ``max_iter`` is larger; above 576 cells at
+    the end of a run of at least 2,000) leave uncertified go to a primal-dual
     interior point method for second-order cone QPs (Nesterov-Todd scaling,
     Mehrotra's predictor-corrector, after Vandenberghe's account of CVXOPT;
     ``seethrough.solvers._cone_ipm``); its point and multipliers are certified
@@ -333,7 +334,7 @@ def tv(
     This is ADMM's slow tail on small problems: of the 600 random problems
     of ``experiments.random_problems`` (4 × 4 to 16 × 16, every variant and
     corner case) 16 ended at max_iter = 5,000 after 0.5-2.2 s; each now
-    certifies in 0.13-0.46 s (10-30 Newton steps of 0.02-0.3 s in all).
+    certifies in 0.16-0.40 s (10-30 Newton steps, 0.05-0.16 s in all).
 
     **Support identification and polishing.**  Every 10 iterations (backing
     off geometrically), the differences that ADMM's shrinkage sets to zero
@@ -433,11 +434,15 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
             "use a coarser grid or fewer rays", RuntimeWarning, stacklevel=3)
     result = None
     # Small problems go to the interior point method of _tv_cone once ADMM has spent
-    # _CONE_AFTER (_CONE_AFTER_LARGE) iterations on them uncertified (ADMM goes on if
-    # that does not certify).
-    wait = _CONE_AFTER if solver.keep.size <= tv_cone.QUICK_CELLS else _CONE_AFTER_LARGE
-    cone = _CONE_FALLBACK and max_iter > wait and tv_cone.available(solver)
-    stage_iter = min(max_iter, wait) if cone else max_iter
+    # tv_cone.wait(cells) iterations on them uncertified (ADMM goes on if that does not
+    # certify), or, above its sizes, at the end of the run.
+    cone, stage_iter = False, max_iter
+    if _CONE_FALLBACK and tv_cone.available(solver):
+        wait = tv_cone.wait(solver.keep.size)
+        if wait is None:
+            cone = max_iter >= _CONE_END_MIN
+        elif max_iter > wait:
+            cone, stage_iter = True, wait
     if nonneg and max_iter > 0:
         # Solve the relaxation without f >= 0 first: when its certified optimum is
         # non-negative it is optimal for the constrained problem too (λ = 0 is a valid
