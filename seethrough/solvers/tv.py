@@ -244,7 +244,10 @@ def tv(
         ``info``: ``gap`` (certified relative gap), ``lower_bound``,
         ``residual`` (‖A x − b‖₂ in the units of b), ``polished``, ``y`` (data
         multiplier), ``dropped_rows``, ``pivoted_factor`` (the factor of
-        ``A Aᵀ`` was redone with pivoting, see Notes).
+        ``A Aᵀ`` was redone with pivoting, see Notes), and ``stage`` when a
+        later stage ended the run (``"metric split"``, ``"nonneg metric
+        split"``, ``"lp vertex"`` with ``lp_seconds``, ``"cone ipm"`` with
+        ``ipm_iterations``, ``ipm_converged`` and ``ipm_seconds``; see Notes).
 
     Notes
     -----
