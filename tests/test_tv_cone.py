@@ -42,6 +42,12 @@ def test_nt_scaling_maps_z_and_s_to_the_same_point() -> None:
         r = rng.standard_normal(cones.size)
         np.testing.assert_allclose(cones.product(sc.lam, cones.divide(sc.lam, r)), r,
                                    atol=1e-10)
+        # One cone's rows (the dense path of big cones) against the same block of W⁻¹.
+        for g, (start, dim, cnt) in enumerate(cones.groups):
+            for c in range(cnt):
+                a = start + c * dim
+                got = sc.apply_cone(np.eye(dim), g, c, inverse=True)
+                np.testing.assert_allclose(got, W_inv[a:a + dim, a:a + dim], atol=1e-12)
 
 
 def test_the_step_to_the_cone_boundary_is_the_first_crossing() -> None:
@@ -158,13 +164,19 @@ def test_a_cone_stage_that_fails_hands_back_to_admm(monkeypatch) -> None:
 
 
 def test_a_cone_answer_that_does_not_certify_is_not_taken(monkeypatch) -> None:
-    """Multipliers with the wrong sign (a wrong answer of the method) certify nothing, and
-    the run is not reported optimal on their account."""
+    """A difference field with the wrong sign beside the method's own data multiplier y
+    (whose dual value alone is the optimum: a certificate that did not check Dᵀz = Aᵀy
+    would accept it) certifies nothing, and the run is not reported optimal on its
+    account."""
     from experiments.random_problems import random_tv_problem
 
     real = cone_module.dual_pair
-    monkeypatch.setattr(cone_module, "dual_pair",
-                        lambda s, res, maps: tuple(-v for v in real(s, res, maps)))
+
+    def wrong_field(s, res, maps):
+        z, y = real(s, res, maps)
+        return -z, y
+
+    monkeypatch.setattr(cone_module, "dual_pair", wrong_field)
     p = random_tv_problem(2344194165, "penalty")
     A, b, grid, kw = p["A"], p["b"], p["grid"], p["kwargs"]
     with warnings.catch_warnings():

@@ -87,6 +87,11 @@ def test_dual_field_is_the_dense_fista(isotropic, case, fused_rows, explicit,
     z, _ = _tv_dual.dual_field(s, x, n_iter=30)
     want = _dense_fista(s.A_eff.toarray(), shape, False, isotropic, x, s.keep, 30)
     np.testing.assert_allclose(z, want, rtol=0, atol=1e-9)
+    # 12 + 18 steps with the momentum carried over are the same 30 steps.
+    momentum: dict = {}
+    z12, _ = _tv_dual.dual_field(s, x, n_iter=12, momentum=momentum)
+    z30, _ = _tv_dual.dual_field(s, x, n_iter=18, z0=z12, momentum=momentum)
+    np.testing.assert_allclose(z30, want, rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize("m", [1, 3, 4, 5, 8, 11, 64, 130])

@@ -199,35 +199,32 @@ class _Scaling:
             self.v.append(v)
         self.lam = self.apply(z)
 
+    def _factors(self, group: int, inverse: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(v or J v, β or 1/β) of a cone group: W = β(2vvᵀ − J), W⁻¹ = (2Jv(Jv)ᵀ − J)/β."""
+        v, beta = self.v[group], self.beta[group]
+        if not inverse:
+            return v, beta
+        jv = v.copy()
+        jv[:, 1:] *= -1.0
+        return jv, 1.0 / beta
+
     def apply(self, u: np.ndarray, inverse: bool = False) -> np.ndarray:
-        """W u (or W⁻¹ u); u may be a vector or a (size, k) matrix."""
+        """W u (or W⁻¹ u) for a vector u."""
         out = np.empty_like(u)
         nl = self.cones.n_lin
-        d = self.d[:, None] if u.ndim == 2 else self.d
-        out[:nl] = u[:nl] / d if inverse else u[:nl] * d
-        for (start, dim, cnt), beta, v in zip(self.cones.groups, self.beta, self.v, strict=True):
-            blk = u[start:start + dim * cnt].reshape(cnt, dim, *u.shape[1:])
-            vv = v.copy()
-            if inverse:
-                vv[:, 1:] *= -1.0  # J v
-            ju = blk.copy()
-            ju[:, 1:] *= -1.0
-            if u.ndim == 1:
-                res = 2.0 * vv * np.einsum("ij,ij->i", vv, blk)[:, None] - ju
-                scale = (1.0 / beta if inverse else beta)[:, None]
-            else:
-                res = 2.0 * vv[:, :, None] * np.einsum("ij,ijk->ik", vv, blk)[:, None, :] - ju
-                scale = (1.0 / beta if inverse else beta)[:, None, None]
-            out[start:start + dim * cnt] = (scale * res).reshape(dim * cnt, *u.shape[1:])
+        out[:nl] = u[:nl] / self.d if inverse else u[:nl] * self.d
+        for g, (start, dim, cnt) in enumerate(self.cones.groups):
+            vv, scale = self._factors(g, inverse)
+            blk = u[start:start + dim * cnt].reshape(cnt, dim)
+            res = 2.0 * vv * np.einsum("ij,ij->i", vv, blk)[:, None] - blk
+            res[:, 1:] += 2.0 * blk[:, 1:]  # − J u
+            out[start:start + dim * cnt] = (scale[:, None] * res).ravel()
         return out
 
     def apply_cone(self, u: np.ndarray, group: int, index: int, inverse: bool) -> np.ndarray:
         """W u (or W⁻¹ u) for the rows ``u`` (dim × k) of one cone of a group."""
-        beta = self.beta[group][index]
-        v = self.v[group][index].copy()
-        if inverse:
-            v[1:] *= -1.0
-            beta = 1.0 / beta
+        vv, scale = self._factors(group, inverse)
+        v, beta = vv[index], scale[index]
         ju = u.copy()
         ju[1:] *= -1.0
         return beta * (2.0 * np.outer(v, v @ u) - ju)
@@ -239,17 +236,15 @@ class _Scaling:
         rows = [np.arange(nl)]
         cols = [np.arange(nl)]
         vals = [1.0 / self.d if inverse else self.d]
-        for (start, dim, cnt), beta, v in zip(self.cones.groups, self.beta, self.v, strict=True):
+        for g, (start, dim, cnt) in enumerate(self.cones.groups):
             if max_dim is not None and dim > max_dim:
                 continue  # left out (zero rows and columns)
-            vv = v.copy()
-            if inverse:
-                vv[:, 1:] *= -1.0
+            vv, scale = self._factors(g, inverse)
             blk = 2.0 * vv[:, :, None] * vv[:, None, :]
             blk[:, 0, 0] -= 1.0
             idx = np.arange(1, dim)
             blk[:, idx, idx] += 1.0
-            blk *= (1.0 / beta if inverse else beta)[:, None, None]
+            blk *= scale[:, None, None]
             base = (start + dim * np.arange(cnt))[:, None, None]
             ii, jj = np.meshgrid(np.arange(dim), np.arange(dim), indexing="ij")
             rows.append((base + ii).ravel())

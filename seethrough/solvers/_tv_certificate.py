@@ -55,6 +55,15 @@ def dual_value(y: np.ndarray, b: np.ndarray, constraint: str, eps: float, mu: fl
     return val
 
 
+def unknown_differences(shape: tuple[int, int], periodic: bool,
+                        keep: np.ndarray) -> tuple[sp.csr_array, np.ndarray]:
+    """``edge_matrix`` over all 2n differences, and the mask of its non-empty rows (the
+    differences that involve an unknown cell)."""
+    n = shape[0] * shape[1]
+    D = edge_matrix(shape, periodic, keep, np.arange(2 * n))
+    return D, np.diff(D.indptr) > 0
+
+
 def edge_matrix(shape: tuple[int, int], periodic: bool, keep: np.ndarray,
                 edges: np.ndarray) -> sp.csr_array:
     """Rows ``edges`` (flat indices into the (2, ny, nx) gradient) of ``G = D E``.

@@ -14,8 +14,9 @@ with b (and eps) divided by max |b| first, so that the interior point method's
 tolerances are relative to the data (the problem is homogeneous; μ becomes
 μ·max |b|).  Its multipliers give the certificate's pair: ``z = u⁺ − u⁻`` of
 the two rows of each difference, or minus the (u₁, u₂) part of each cell's cone;
-``y`` minus the equality multiplier, minus the vector part of the ball's cone
-multiplier, or ``μ (b − A f)`` for the penalty.  So ``Dᵀz = Aᵀy`` (+ the bound's
+``y`` minus the multiplier of the equality rows (for the penalty those of
+``A f − r = b``, ``μ (b − A f)`` at the optimum) or minus the vector part of the ball's
+cone multiplier.  So ``Dᵀz = Aᵀy`` (+ the bound's
 multiplier), the convention of :mod:`seethrough.solvers._tv_certificate`.
 
 Used once ADMM has spent ``wait(cells)`` iterations uncertified on at most ``MAX_CELLS``
@@ -35,7 +36,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from seethrough.solvers import _cone_ipm
-from seethrough.solvers._tv_certificate import edge_matrix
+from seethrough.solvers._tv_certificate import unknown_differences
 from seethrough.solvers._tv_metric_split import certified_stage
 
 MAX_CELLS = 1024
@@ -82,13 +83,12 @@ def cone_problem(s: Any) -> tuple[_cone_ipm.ConeProblem, dict]:
     Variables ``x = (f, t)``, and ``r`` last for the penalty."""
     n = s.n
     n_u = s.keep.size
-    D = edge_matrix(s.shape, s.periodic, s.keep, np.arange(2 * n))
+    D, nonempty = unknown_differences(s.shape, s.periodic, s.keep)
     A = sp.csr_array(s.A_eff)
     m = A.shape[0]
     scale = float(np.abs(s.b_eff).max(initial=0.0))
     scale = scale if scale > 0 else 1.0
     b = s.b_eff / scale
-    nonempty = np.diff(D.indptr) > 0
     lin_blocks, lin_h = [], []
     soc_blocks, soc_h, soc_dims = [], [], []
     if s.isotropic:
@@ -115,7 +115,6 @@ def cone_problem(s: Any) -> tuple[_cone_ipm.ConeProblem, dict]:
     if s.nonneg:
         lin_blocks.append(sp.hstack([-sp.identity(n_u, format="csr"), sp.csr_array((n_u, n_t))]))
         lin_h.append(np.zeros(n_u))
-    mu = None
     a_eq = b_eq = P = None
     q = np.concatenate([np.zeros(n_u), np.ones(n_t)])
     if s.constraint == "equality":
@@ -142,13 +141,13 @@ def cone_problem(s: Any) -> tuple[_cone_ipm.ConeProblem, dict]:
     h = np.concatenate(lin_h + soc_h) if lin_h or soc_h else np.zeros(0)
     prob = _cone_ipm.ConeProblem(q=q, G=G, h=h, n_linear=n_linear, soc_dims=soc_dims,
                                  A=a_eq, b=b_eq, P=P, n_dense=n_u)
-    maps.update(scale=scale, n_t=n_t, n_linear=n_linear, mu=mu, b=b, A=A)
+    maps.update(scale=scale, n_t=n_t, n_linear=n_linear)
     return prob, maps
 
 
 def dual_pair(s: Any, res: _cone_ipm.ConeResult, maps: dict) -> tuple[np.ndarray, np.ndarray]:
     """The certificate's (z, y) from the cone multipliers (see the module docstring)."""
-    n, n_u, n_t = s.n, s.keep.size, maps["n_t"]
+    n, n_t = s.n, maps["n_t"]
     z = np.zeros(2 * n)
     if s.isotropic:
         cells = maps["cells"]
@@ -158,13 +157,9 @@ def dual_pair(s: Any, res: _cone_ipm.ConeResult, maps: dict) -> tuple[np.ndarray
         z[n + cells] = -u[:, 2]
     else:
         z[maps["edges"]] = res.z[:n_t] - res.z[n_t:2 * n_t]
-    f = res.x[:n_u]
-    if s.constraint == "equality":
-        y = -res.y
-    elif s.constraint == "ball":
-        y = -res.z[-maps["A"].shape[0]:]
-    else:
-        y = maps["mu"] * (maps["b"] - maps["A"] @ f)
+    # The multiplier of A f = b (or of A f − r = b, μ r at the optimum) or the vector part
+    # of the ball cone's.
+    y = -res.z[-s.A_eff.shape[0]:] if s.constraint == "ball" else -res.y
     return z.reshape(2, *s.shape), y
 
 

@@ -34,7 +34,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linprog
 
-from seethrough.solvers._tv_certificate import edge_matrix
+from seethrough.solvers._tv_certificate import unknown_differences
 from seethrough.solvers._tv_metric_split import certified_stage
 
 MAX_CELLS = 1024
@@ -56,8 +56,8 @@ def solve_vertex(s: Any, first: dict) -> dict | None:
     ``first``'s point and HiGHS's, or None when HiGHS does not return an optimum.
     """
     t0 = time.perf_counter()
-    D = edge_matrix(s.shape, s.periodic, s.keep, np.arange(2 * s.n))
-    edges = np.flatnonzero(np.diff(D.indptr) > 0)  # differences that involve an unknown
+    D, nonempty = unknown_differences(s.shape, s.periodic, s.keep)
+    edges = np.flatnonzero(nonempty)
     De = sp.csr_array(D[edges])
     A = sp.csr_array(s.A_eff)
     n, e, m = A.shape[1], edges.size, A.shape[0]

@@ -325,9 +325,7 @@ def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
     """
     periodic, iso = s.periodic, s.isotropic
     f = first["x"]
-    best = {"x": f, "obj": s.objective(f), "lb": first["lower_bound"],
-            "polished": first["info"]["polished"], "y": first["y_scaled"], "z": first["z"]}
-    best["gap"] = s.relative_gap(best["obj"], best["lb"])
+    best = best_from(s, first)
     rho = _RHO / max(float(np.abs(f).max(initial=0.0)), 1e-12)
     if s.constraint == "ball":
         proj = BallMetricProjector(s.A_eff, s.b_eff, s.lap, eps=s.eps)
@@ -341,8 +339,7 @@ def run_metric_split(s: Any, first: dict, *, max_iter: int, callback) -> dict:
     z_avg = np.zeros_like(w)
     no_lam = np.zeros(s.shape)
     scratch, div, dw = np.empty(s.shape), np.empty(s.shape), np.empty_like(w)
-    hist = {k: [] for k in ("iteration", "objective", "primal_residual", "dual_residual",
-                            "rho", "gap")}
+    hist = new_history()
     converged, breakdown, next_polish, it = best["gap"] <= s.tol, None, 0, 0
     next_check = 0
     for it in range(1, (0 if converged else max_iter) + 1):
@@ -398,6 +395,23 @@ def _record(hist: dict, it: int, objective: float, r_pri: float, r_dual: float,
         hist[key].append(value)
 
 
+def new_history() -> dict[str, list]:
+    """The empty columns of a stage's history (one row per iteration)."""
+    return {k: [] for k in ("iteration", "objective", "primal_residual", "dual_residual",
+                            "rho", "gap")}
+
+
+def best_from(s: Any, first: dict) -> dict:
+    """A stage's best point and bound to start from: the earlier result ``first``'s (its
+    point counts only when finite and feasible)."""
+    x = first["x"]
+    held = bool(np.isfinite(x).all() and s.feasible(x))
+    best = {"x": x, "obj": s.objective(x) if held else math.inf, "lb": first["lower_bound"],
+            "polished": first["info"]["polished"], "y": first["y_scaled"], "z": first["z"]}
+    best["gap"] = s.relative_gap(best["obj"], best["lb"]) if held else math.inf
+    return best
+
+
 def stage_result(s: Any, first: dict, best: dict, *, n_iter: int, converged: bool,
                  hist: dict, **info: Any) -> dict:
     """A stage's result dict, like ``tv._ADMM.run``'s, from its best point and bound."""
@@ -428,17 +442,12 @@ def certified_stage(s: Any, first: dict, f_u: np.ndarray, z: np.ndarray, y: np.n
     x = s.primal_candidate(s.embed(np.asarray(f_u, dtype=float)))
     if not (np.isfinite(x).all() and s.feasible(x)):
         return None
-    x_first = first["x"]
-    held = bool(np.isfinite(x_first).all() and s.feasible(x_first))
-    best = {"x": x_first, "obj": s.objective(x_first) if held else math.inf,
-            "lb": first["lower_bound"], "polished": first["info"]["polished"],
-            "y": first["y_scaled"], "z": first["z"]}
+    best = best_from(s, first)
     obj = s.objective(x)
     lb, yy = s.lower_bound(z, y, x.ravel()[s.keep], n_project=_CERTIFY_PROJECTIONS,
                            objective=obj)
     s._update_best(best, x, obj, lb, yy, polished=False, z=s._last_z)
-    hist = {k: [] for k in ("iteration", "objective", "primal_residual", "dual_residual",
-                            "rho", "gap")}
+    hist = new_history()
     return stage_result(s, first, best, n_iter=0, converged=best["gap"] <= s.tol, hist=hist,
                         stage=stage, **info)
 
@@ -552,11 +561,7 @@ def run_nonneg_split(s: Any, first: dict, *, max_iter: int, callback,
     """
     periodic, iso = s.periodic, s.isotropic
     f = first["x"]
-    best = {"x": f, "obj": s.objective(f) if s.feasible(f) else math.inf,
-            "lb": first["lower_bound"], "polished": first["info"]["polished"],
-            "y": first["y_scaled"], "z": first["z"]}
-    best["gap"] = (s.relative_gap(best["obj"], best["lb"]) if math.isfinite(best["obj"])
-                   else math.inf)
+    best = best_from(s, first)
     rho = _RHO / max(float(np.abs(f).max(initial=0.0)), 1e-12)
     sigma = _KAPPA * rho
     proj = NonnegMetricStep(s.A_eff, s.b_eff, s.lap, kappa=_KAPPA,
@@ -569,8 +574,7 @@ def run_nonneg_split(s: Any, first: dict, *, max_iter: int, callback,
     y_avg = np.zeros(s.A_eff.shape[0])
     no_lam = np.zeros(s.shape)
     scratch, div, dw = np.empty(s.shape), np.empty(s.shape), np.empty_like(w)
-    hist = {k: [] for k in ("iteration", "objective", "primal_residual", "dual_residual",
-                            "rho", "gap")}
+    hist = new_history()
     converged, breakdown, it, next_check = best["gap"] <= s.tol, None, 0, 0
     n_before, infeasible = first["n_iter"], None
     for it in range(1, (0 if converged else max_iter) + 1):

@@ -644,13 +644,11 @@ def _cone_stage(solver, result: dict, *, max_iter: int, callback) -> dict:
     # iterations, the run goes on from its last point all the same.)
     more = solver.run(x0=x_held if np.isfinite(x_held).all() else None, max_iter=left,
                       callback=_offset_callback(callback, result["n_iter"]))
-    earlier = dict(result)
     merged = _merge(result, more)
-    if not merged["converged"] and earlier["gap"] < merged["gap"]:
+    if not merged["converged"] and result["gap"] < merged["gap"]:
         # The earlier stages' point and bound were the better pair: keep them, with the
         # iterations and history of the whole run.
-        earlier.update(n_iter=merged["n_iter"], history=merged["history"])
-        return earlier
+        return {**result, "n_iter": merged["n_iter"], "history": merged["history"]}
     return merged
 
 
@@ -1338,8 +1336,7 @@ class _ADMM:
         if x0 is not None:
             uw = z0 / rho
 
-        hist = {k: [] for k in ("iteration", "objective", "primal_residual", "dual_residual",
-                                "rho", "gap")}
+        hist = metric_split.new_history()
         best = {"x": self.primal_candidate(v), "obj": math.inf, "lb": -math.inf, "gap": math.inf,
                 "polished": False, "y": None}
         best["obj"] = self.objective(best["x"]) if self.feasible(best["x"]) else math.inf
