@@ -14,7 +14,9 @@
     ``bound_ok`` (the lower bound is not above cvxpy's certified optimum), the
     indicators ``max_iter`` and ``false_certificate`` (a bound above cvxpy's
     certified optimum, or a certified objective more than 1e-4 above it), its
-    iterations and both times.
+    iterations and both times.  Where either verdict fails, cvxpy solves the
+    problem again scaled to ‖b‖ = 1 at tolerances of 1e-12
+    (``ref_tight_status``, ``ref_tight_objective``), and that is the verdict.
 
 The corner cases are the point: a solver that passes the reference problems can
 still certify a wrong point or stall on them.  cvxpy + Clarabel is itself
@@ -188,14 +190,58 @@ def random_tv_trial(seed: int, *, constraint: str) -> dict[str, Any]:
     row["rel_diff"] = ((diff / max(abs(ref_objective), 10.0 * floor) if diff > floor else 0.0)
                        if both else math.nan)
     # A certified lower bound above cvxpy's certified optimum would be a false certificate.
-    row["bound_ok"] = (bool(lower <= ref_objective + 1e-8 * max(abs(ref_objective), 1e-12))
-                       if ref_status == "optimal" and math.isfinite(lower) else None)
+    row["bound_ok"] = _bound_below(lower, ref_objective) if ref_status == "optimal" else None
+    row["worse"] = bool(fast.status == "optimal" and ref_status == "optimal"
+                        and row["rel_diff"] > 1e-4 and row["fast_objective"] > ref_objective)
+    row["ref_tight_status"], row["ref_tight_objective"] = "", math.nan
+    if row["bound_ok"] is False or row["worse"]:
+        # Clarabel's default tolerances are absolute as well as relative: on data of 1e-6 or
+        # 1e6 its point misses A f = b by 7e-10-5e-6 of ‖b‖, and its objective can fall below
+        # the optimum (measured: 4 of 3,000 trials, 1.1e-8-8.4e-6 under the fast solver's
+        # bound).  A second solve of the problem scaled to ‖b‖ = 1 at tight tolerances is
+        # the verdict then.
+        tight = _tight_reference(A, b, grid, kw)
+        row["ref_tight_status"], row["ref_tight_objective"] = tight
+        if tight[0] in ("optimal", "optimal_inaccurate"):
+            t_obj = tight[1]
+            row["bound_ok"] = _bound_below(lower, t_obj)
+            row["worse"] = bool(row["worse"] and abs(row["fast_objective"] - t_obj)
+                                > 1e-4 * max(abs(t_obj), 10.0 * floor))
     # Indicators, so that the report's means are fractions of the trials.
     row["max_iter"] = float(fast.status == "max_iter")
-    row["false_certificate"] = float(row["bound_ok"] is False or (
-        fast.status == "optimal" and ref_status == "optimal" and row["rel_diff"] > 1e-4
-        and row["fast_objective"] > ref_objective))
+    row["false_certificate"] = float(row["bound_ok"] is False or row["worse"])
     return row
+
+
+def _bound_below(lower: float, optimum: float) -> bool | None:
+    """Whether a lower bound is not above an optimum (to 1e-8 of it); None without one."""
+    if not math.isfinite(lower):
+        return None
+    return bool(lower <= optimum + 1e-8 * max(abs(optimum), 1e-12))
+
+
+_TIGHT = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12}
+
+
+def _tight_reference(A: Any, b: np.ndarray, grid: Any, kw: dict) -> tuple[str, float]:
+    """cvxpy + Clarabel on the problem with b scaled to unit norm, at tolerances of 1e-12:
+    (status, objective in the original units).  The equality and the ball are homogeneous
+    (f → f/s, eps → eps/s); the penalty is with μ → μ s, objective (TV + μ/2 ‖Af − b‖²)/s."""
+    import formulations
+
+    s = float(np.linalg.norm(b))
+    if not s > 0.0:
+        return "", math.nan
+    kws = dict(kw)
+    if kws.get("eps") is not None:
+        kws["eps"] = kws["eps"] / s
+    if kws.get("mu") is not None:
+        kws["mu"] = kws["mu"] * s
+    try:
+        ref = formulations.tv(A, b / s, grid, solver="CLARABEL", solver_options=_TIGHT, **kws)
+    except Exception as exc:  # noqa: BLE001 - a second opinion that fails is recorded, not raised
+        return f"error: {type(exc).__name__}", math.nan
+    return ref.status, float(ref.objective) * s
 
 
 TV_RANDOM_PROBLEMS = register(Experiment(

@@ -343,3 +343,37 @@ def test_an_optimum_of_zero_certifies_through_the_zero_multiplier() -> None:
     assert not np.any(out.info["y"])
     assert 0.0 <= out.objective <= 1e-8  # the data are 1e5-1e6
     assert np.linalg.norm(A @ out.x.ravel() - b) <= kw["eps"] * (1 + 1e-6)
+
+
+@pytest.mark.parametrize("constraint", ["equality", "ball", "penalty"])
+def test_a_constant_map_that_fits_is_certified_before_any_iteration(constraint) -> None:
+    """One ray across an 8 × 8 map with f ≥ 0 (``tv_random_problems`` seed 1775936117):
+    the constant map c = b/ℓ (ℓ the ray's length in the map) fits the ray exactly and has
+    TV 0, the least any map has, so it is the optimum of all three problems.  ADMM reached
+    it only to rounding (TV 1e-14-7e-11) and ended at max_iter = 5,000."""
+    from experiments.random_problems import random_tv_problem
+    from seethrough.solvers import tv
+
+    p = random_tv_problem(1775936117, constraint)
+    A, b, grid, kw = p["A"], p["b"], p["grid"], p["kwargs"]
+    assert A.shape[0] == 1 and kw["nonneg"] and kw.get("zero") is None
+    out = tv(A, b, grid, **kw)
+    c = b[0] / A.sum()
+    assert out.status == "optimal" and out.n_iter == 0
+    assert out.objective == 0.0 and out.info["lower_bound"] == 0.0
+    np.testing.assert_allclose(out.x, np.full(grid, c), rtol=1e-14)
+    assert abs(float((A @ out.x.ravel())[0]) - b[0]) <= 1e-14 * abs(b[0])
+
+
+def test_a_constant_map_is_not_taken_where_it_does_not_fit() -> None:
+    """Two rays whose data no constant fits (the rows sums 1 and 1, the data 0 and 1): the
+    constant map is not feasible, and the optimum (by cvxpy) is still found."""
+    import formulations
+    from seethrough.solvers import tv
+
+    A = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+    b = np.array([0.0, 1.0])
+    out = tv(A, b, (2, 2), boundary="neumann")
+    ref = formulations.tv(A, b, (2, 2), boundary="neumann")
+    assert out.status == "optimal" and out.n_iter > 0
+    assert abs(out.objective - ref.objective) <= 1e-6 * ref.objective

@@ -367,7 +367,11 @@ def tv(
     point's objective P(x⁰) so that an optimum of 0 (a constant map that fits
     the data) can be certified (the dual objective is maximised in closed form over the
     part of y that empty / dependent rays leave free; and D is at least 0, the value
-    of the multiplier 0, since P ≥ 0).  What is left of the
+    of the multiplier 0, since P ≥ 0).  With every cell unknown, the constant
+    map that fits the data best is tried before the first iteration: where it is
+    feasible (and not negative, with ``nonneg``) and its objective is within the
+    gap of 0 (TV 0, data fitted), the multiplier 0 certifies it at once
+    (``n_iter`` = 0).  What is left of the
     dual equality after the correction (a face's edges cannot always carry
     it) is charged by weak duality with a residual r, P(f*) ≥ D(y) + rᵀf*,
     through a bound on the optimum's values that its TV gives (``c·P(x)``
@@ -1346,7 +1350,8 @@ class _ADMM:
         self._infeasible = None
         # Absolute floor of the relative gap (see the stopping rule of tv).
         self._gap_floor = 1e-9 * best["obj"] if math.isfinite(best["obj"]) else 0.0
-        converged = False
+        self._constant_map(best)
+        converged = best["gap"] <= self.tol
         breakdown = None  # the iteration whose residuals came out non-finite
         it = 0
         if x0 is not None:
@@ -1536,6 +1541,36 @@ class _ADMM:
         if self.constraint == "equality":
             return self.proj.expand(y)
         return y
+
+    def _constant_map(self, best: dict) -> None:
+        """Offer ``best`` the constant map that fits the data best, with the bound 0.
+
+        With every cell unknown a constant map has TV 0, so where it is feasible (and, with
+        f ≥ 0, not negative) its objective is 0 for the equality and the ball, and the
+        penalty's data term alone for the penalty: an optimum that the multiplier 0 (value
+        0, a bound since P ≥ 0) certifies exactly.  ADMM approaches such an optimum only to
+        rounding, which the relative gap cannot see as converged (measured on
+        ``tv_random_problems``: one ray across an 8 × 8 map with f ≥ 0, equality, ball and
+        penalty, TV 1e-14-7e-11 after max_iter = 5,000 iterations, 0.9-1.1 s each).
+        """
+        if self.keep.size != self.n:
+            return  # a zero cell: only the constant 0 has TV 0, and it is the start's scale
+        ell = self.A_u @ np.ones(self.n)
+        size = float(ell @ ell)
+        if not size > 0.0:
+            return
+        c = float(ell @ self.b) / size
+        if self.nonneg and c < 0.0:
+            c = 0.0
+        x = np.full(self.shape, c)
+        if not self.feasible(x):
+            return
+        obj = self.objective(x)
+        # Only a certified one is taken: a penalty's constant map with a data term left
+        # would replace the first stage's multipliers by 0 in what the next stage starts from.
+        if self.relative_gap(obj, 0.0) <= self.tol:
+            self._update_best(best, x, obj, 0.0, np.zeros(self.A_eff.shape[0]),
+                              polished=False, z=np.zeros((2, *self.shape)))
 
     def _update_best(self, best, x, obj, lb, y, *, polished, z=None):
         if not math.isfinite(obj):
