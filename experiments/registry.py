@@ -112,6 +112,7 @@ BUILTIN_MODULES: tuple[str, ...] = (
     "experiments.paper",
     "experiments.verification",
     "experiments.random_problems",
+    "experiments.bcs_random_problems",
 )
 
 
