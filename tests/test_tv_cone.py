@@ -102,6 +102,74 @@ def test_random_cone_qps_match_clarabel(seed) -> None:
     assert np.linalg.norm(A @ res.x - b) <= 1e-8 * max(1.0, np.linalg.norm(b))
 
 
+
+@pytest.mark.parametrize("seed", range(4))
+def test_residual_rows_are_eliminated_with_their_private_variables(seed, monkeypatch) -> None:
+    """QPs like the TV penalty's: x = (f, r), rows A f − c r = b with each r_i in its own
+    row only and weighted by P, more rows (9) than f has entries (5), cones on f.  The
+    Newton step eliminates r and the rows (a 5 × 5 factor, no 9 × 9 Schur complement),
+    and the optimum is cvxpy + Clarabel's."""
+    import seethrough.solvers._cone_ipm as ipm
+
+    rng = np.random.default_rng(100 + seed)
+    n_f, m, n_lin, dims = 5, 9, 4, [3, 3]
+    cones = _Cones(n_lin, dims)
+    g_f = rng.standard_normal((cones.size, n_f))
+    G = np.hstack([g_f, np.zeros((cones.size, m))])
+    h = g_f @ rng.standard_normal(n_f) + _interior(cones, rng)
+    a_f = rng.standard_normal((m, n_f))
+    c = rng.uniform(0.5, 2.0, m) * rng.choice([-1.0, 1.0], m)
+    A = np.hstack([a_f, np.diag(c)])
+    b = rng.standard_normal(m)
+    weights = rng.uniform(0.1, 10.0, m)
+    P = np.diag(np.concatenate([np.zeros(n_f), weights]))
+    q = np.concatenate([-(g_f.T @ _interior(cones, rng)), np.zeros(m)])
+    seen = []
+    original = ipm._KKT.__init__
+
+    def spy(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        seen.append((self.private is not None, self.chol[0].shape[0]))
+
+    monkeypatch.setattr(ipm._KKT, "__init__", spy)
+    res = solve(ConeProblem(q=q, G=sp.csr_array(G), h=h, n_linear=n_lin, soc_dims=dims,
+                            A=sp.csr_array(A), b=b, P=sp.csr_array(P), n_dense=n_f))
+    assert seen and all(private and size == n_f for private, size in seen)
+    x = cp.Variable(n_f + m)
+    slack = h - G @ x
+    cons = [slack[:n_lin] >= 0, A @ x == b]
+    start = n_lin
+    for d in dims:
+        cons.append(cp.SOC(slack[start], slack[start + 1:start + d]))
+        start += d
+    prob = cp.Problem(cp.Minimize(q @ x + 0.5 * cp.sum(cp.multiply(weights, x[n_f:] ** 2))),
+                      cons)
+    prob.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    assert prob.status == "optimal" and res.converged
+    assert abs(res.primal_objective - prob.value) <= 1e-7 * max(1.0, abs(prob.value))
+    assert abs(res.dual_objective - prob.value) <= 1e-7 * max(1.0, abs(prob.value))
+    assert np.linalg.norm(A @ res.x - b) <= 1e-8 * max(1.0, np.linalg.norm(b))
+
+
+def test_rows_without_private_variables_keep_the_schur_complement() -> None:
+    """Equality rows on f alone (the TV equality) and rows whose variable is shared or in
+    a cone are not eliminated that way."""
+    from seethrough.solvers._cone_ipm import _private_columns
+
+    G = sp.csr_array(np.hstack([np.eye(3), np.zeros((3, 2))]))
+    P = sp.diags_array([0.0, 0.0, 0.0, 1.0, 1.0]).tocsr()
+    own = sp.csr_array(np.array([[1.0, 0, 0, -1, 0], [0, 1, 0, 0, -2]]))
+    cols, c = _private_columns(own, G, P, 3)
+    np.testing.assert_array_equal(cols, [3, 4])
+    np.testing.assert_array_equal(c, [-1.0, -2.0])
+    shared = sp.csr_array(np.array([[1.0, 0, 0, -1, 0], [0, 1, 0, -1, 0]]))
+    f_only = sp.csr_array(np.array([[1.0, 1, 0, 0, 0]]))
+    in_cone = sp.csr_array(np.hstack([np.eye(3), np.eye(3)[:, :2]]))
+    assert _private_columns(shared, G, P, 3) is None
+    assert _private_columns(f_only, G, P, 3) is None
+    assert _private_columns(own, in_cone, P, 3) is None
+    assert _private_columns(own, G, None, 3) is None
+
 # Random problems of experiments.random_problems that ADMM alone left at max_iter = 5,000
 # (the tv_random_problems table), with the cvxpy optimum at status "optimal".
 _STALLED = [
@@ -239,8 +307,9 @@ def test_random_corner_cases_through_the_cone_stage_against_cvxpy(monkeypatch,
 
 
 def test_the_stage_is_offered_only_to_small_problems() -> None:
-    """Unknown cells up to MAX_CELLS; rays up to MAX_ROWS for the ball and the penalty (the
-    equality's kept rows are bounded by the cells)."""
+    """Unknown cells up to MAX_CELLS; rays up to MAX_ROWS for the ball (the equality's
+    kept rows are bounded by the cells, and the penalty's are eliminated with their
+    residual variables)."""
     from types import SimpleNamespace
 
     def state(cells, rows, constraint):
@@ -253,5 +322,5 @@ def test_the_stage_is_offered_only_to_small_problems() -> None:
     assert not cone_module.available(state(top, 0, "equality"))
     assert cone_module.available(state(64, rows, "ball"))
     assert not cone_module.available(state(64, rows + 1, "ball"))
-    assert not cone_module.available(state(64, rows + 1, "penalty"))
+    assert cone_module.available(state(64, rows + 1, "penalty"))
     assert cone_module.available(state(64, rows + 1, "equality"))

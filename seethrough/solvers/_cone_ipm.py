@@ -20,7 +20,11 @@ of L. Vandenberghe, "The CVXOPT linear and quadratic cone program solvers" (2010
 * each Newton system ``P Δx + AᵀΔy + GᵀΔz = r_x``, ``A Δx = r_y``,
   ``G Δx − W² Δz = r_z`` is reduced to ``(P + GᵀW⁻²G + AᵀA) Δx + AᵀΔy = …``
   (Cholesky, with a Schur complement for Δy), followed by two steps of
-  iterative refinement on the unreduced system;
+  iterative refinement on the unreduced system; equality rows that each have a
+  variable of their own, weighted by P and in no cone (the residuals r = A f − b
+  of a penalty), are instead eliminated together with those variables, which adds
+  A_fᵀ diag(P_rr/c²) A_f to the matrix on the other variables and needs no Schur
+  complement;
 * the start is that of CVXOPT's ``coneqp`` (the Newton system at W = I, shifted
   into the cone interior).
 
@@ -261,10 +265,13 @@ class _KKT:
     ``H = P + GᵀW⁻²G + AᵀA`` is formed sparse.  Its trailing block from variable
     ``n_dense`` on must be diagonal (checked; else everything is dense): those
     variables are eliminated first, and only the Schur complement on the leading
-    ``n_dense`` is factored densely.
+    ``n_dense`` is factored densely.  With ``private`` (see :func:`_private_columns`)
+    the equality rows and their own variables are eliminated instead of being added
+    as AᵀA and a Schur complement of the rows.
     """
 
-    def __init__(self, prob: ConeProblem, scaling: _Scaling | None, cones: _Cones) -> None:
+    def __init__(self, prob: ConeProblem, scaling: _Scaling | None, cones: _Cones,
+                 private: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         self.prob, self.scaling = prob, scaling
         G = prob.G
         n = G.shape[1]
@@ -291,9 +298,11 @@ class _KKT:
             H = H + sp.csr_array(prob.P)
         A = prob.A
         self.has_eq = A is not None and A.shape[0] > 0
+        self.private = private if self.has_eq else None
         if self.has_eq:
             self.A = sp.csr_array(A)
-            H = H + self.A.T @ self.A
+            if self.private is None:
+                H = H + self.A.T @ self.A
         H = sp.csr_array(H)
         h_dd = H[k:, k:]
         d = h_dd.diagonal()
@@ -321,9 +330,19 @@ class _KKT:
                     h_ff += rows.T @ rows
         if k < n:
             h_ff -= (self.h_fd @ sp.diags_array(1.0 / self.d) @ self.h_fd.T).toarray()
+        if self.private is not None:
+            # Rows A_f f + c_i r_i = b_i whose r_i appear nowhere else: eliminating r and
+            # the rows' multipliers adds A_fᵀ diag(P_rr / c²) A_f, a k × k term, where the
+            # Schur complement of the rows would be m × m (measured on a 32² penalty with
+            # 1,470 rays: 0.63 s per Newton step).
+            cols, c = self.private
+            a_f = sp.csr_array(self.A[:, :k])
+            self.a_f, self.c, self.r_cols = a_f, c, cols
+            self.d_r = self.d[cols - k]
+            h_ff += (a_f.T @ sp.diags_array(self.d_r / c**2) @ a_f).toarray()
         h_ff[np.diag_indices(k)] += 1e-13 * np.abs(np.diag(h_ff)) + 1e-300
         self.chol = sla.cho_factor(h_ff, lower=True, check_finite=False)
-        if self.has_eq:
+        if self.has_eq and self.private is None:
             X = self._solve_h(self.A.T.toarray())
             S = self.A @ X
             S[np.diag_indices_from(S)] *= 1.0 + 1e-13
@@ -353,6 +372,8 @@ class _KKT:
     def _reduced(self, rx, ry, rz):
         G = self.prob.G
         r1 = rx + G.T @ self._w2_inv(rz)
+        if self.private is not None:
+            return self._reduced_private(r1, ry, rz)
         if self.has_eq:
             r1 = r1 + self.A.T @ ry
             u = self._solve_h(r1)
@@ -362,6 +383,22 @@ class _KKT:
             dy = np.zeros(0)
             dx = self._solve_h(r1)
         dz = self._w2_inv(G @ dx - rz)
+        return dx, dy, dz
+
+    def _reduced_private(self, r1, ry, rz):
+        """The Newton step with the private columns eliminated (see ``__init__``):
+        Δr = (r_y − A_f Δf) / c and Δy = (r1_r − P_rr Δr) / c."""
+        k, cols, c, d_r = self.k, self.r_cols, self.c, self.d_r
+        r_r = r1[cols]
+        rhs = r1[:k] - self.a_f.T @ (r_r / c - d_r * ry / c**2)
+        u_d = r1[k:] / self.d
+        u_d[cols - k] = 0.0  # their coupling to f is zero: eliminated above instead
+        x_f = sla.cho_solve(self.chol, rhs - self.h_fd @ u_d, check_finite=False)
+        dx = np.concatenate([x_f, u_d - (self.h_fd.T @ x_f) / self.d])
+        dr = (ry - self.a_f @ x_f) / c
+        dx[cols] = dr
+        dy = (r_r - d_r * dr) / c
+        dz = self._w2_inv(self.prob.G @ dx - rz)
         return dx, dy, dz
 
     def solve(self, rx, ry, rz, refine: int = 2):
@@ -381,6 +418,28 @@ class _KKT:
             cx, cy, cz = self._reduced(ex, ey, ez)
             dx, dy, dz = dx + cx, dy + cy, dz + cz
         return dx, dy, dz
+
+
+def _private_columns(A: sp.csr_array, G: sp.csr_array, P: np.ndarray | sp.csr_array | None,
+                     k: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """The columns r_i (and coefficients c_i) if every equality row i has exactly one
+    entry among the trailing variables (from ``k`` on), in a column of its own that no
+    cone and no off-diagonal entry of P touches and P weighs positively; else None."""
+    tail = sp.csr_array(A[:, k:])
+    m = A.shape[0]
+    if tail.nnz != m or not np.all(np.diff(tail.indptr) == 1):
+        return None
+    cols = tail.indices + k
+    if np.unique(cols).size != m:
+        return None
+    if P is None or sp.csc_array(G)[:, cols].nnz:
+        return None
+    P = sp.csr_array(P)
+    p_cols = sp.csc_array(P)[:, cols]
+    diag = P.diagonal()[cols]
+    if p_cols.nnz != m or not np.all(diag > 0):
+        return None
+    return cols, tail.data.astype(float)
 
 
 def _direction(cones: _Cones, sc: _Scaling, kkt: _KKT, residual: tuple, rc: np.ndarray):
@@ -414,7 +473,9 @@ def solve(prob: ConeProblem, *, max_iter: int = 60, feastol: float = 1e-9,
     P = prob.P
     e = cones.identity()
 
-    kkt = _KKT(prob, None, cones)
+    private = (None if m_eq == 0 else _private_columns(
+        sp.csr_array(A), G, P, G.shape[1] if prob.n_dense is None else prob.n_dense))
+    kkt = _KKT(prob, None, cones, private)
     x, y, z = kkt.solve(-q, b if m_eq else np.zeros(0), h)
     s = cones.shifted_inside(-z)
     z = cones.shifted_inside(z)
@@ -457,7 +518,7 @@ def solve(prob: ConeProblem, *, max_iter: int = 60, feastol: float = 1e-9,
         mu = gap / cones.degree
         try:
             sc = _Scaling(cones, s, z)
-            kkt = _KKT(prob, sc, cones)
+            kkt = _KKT(prob, sc, cones, private)
         except (np.linalg.LinAlgError, FloatingPointError, ValueError):
             break
         lam = sc.lam

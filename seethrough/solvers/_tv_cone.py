@@ -65,15 +65,16 @@ def wait(cells: int) -> int | None:
 
 
 MAX_ROWS = 2048
-"""... and of rays for the ball and the penalty (the equality keeps at most one
-independent row per unknown cell): the ball's cone has m + 1 dense rows of the Newton
-matrix, the penalty's residual variables an m × m Schur complement (32 MB at 2,048)."""
+"""... and of rays for the ball (the equality keeps at most one independent row per
+unknown cell, and the penalty's rows are eliminated with their residual variables, see
+``_cone_ipm._private_columns``): the ball's cone has m + 1 dense rows of the Newton
+matrix (32 MB at 2,048)."""
 
 
 def available(s: Any) -> bool:
     """Whether the solver state ``s`` (``tv._ADMM``) is small enough for this stage."""
     m = s.A_eff.shape[0]
-    return 0 < s.keep.size <= MAX_CELLS and 0 < m and (s.constraint == "equality"
+    return 0 < s.keep.size <= MAX_CELLS and 0 < m and (s.constraint != "ball"
                                                        or m <= MAX_ROWS)
 
 
