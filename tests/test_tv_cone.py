@@ -284,7 +284,7 @@ def test_random_corner_cases_through_the_cone_stage_against_cvxpy(monkeypatch,
     by this stage."""
     from experiments.random_problems import random_tv_problem
 
-    monkeypatch.setattr(cone_module, "wait", lambda cells: 10)
+    monkeypatch.setattr(cone_module, "wait", lambda cells, constraint="equality": 10)
     through, solved = 0, 0
     for seed in range(1000, 1015):
         p = random_tv_problem(seed, constraint)
@@ -304,6 +304,16 @@ def test_random_corner_cases_through_the_cone_stage_against_cvxpy(monkeypatch,
         assert out.objective - ref.objective <= 1e-5 * abs(ref.objective), seed
         through += out.info.get("stage") == "cone ipm"
     assert solved >= 8 and through >= solved // 2
+
+
+def test_the_penalty_waits_2000_iterations_up_to_1024_cells() -> None:
+    """The penalty's cheaper method comes after 2,000 iterations on 577-1,024 cells; the
+    other constraints wait for the end of the run there."""
+    assert cone_module.wait(1024, "penalty") == cone_module.wait(577, "penalty") == 2000
+    assert cone_module.wait(576, "penalty") == cone_module.wait(576) == 2000
+    assert cone_module.wait(144, "penalty") == cone_module.wait(144, "ball") == 500
+    assert cone_module.wait(577, "ball") is None and cone_module.wait(1024) is None
+    assert cone_module.wait(1025, "penalty") is None
 
 
 def test_the_stage_is_offered_only_to_small_problems() -> None:

@@ -55,10 +55,19 @@ isotropic f ≥ 0 data at 28²-32²: max_iter = 5,000 in 0.9-1.0 s, then the met
 0.6-1.3 s)."""
 
 
-def wait(cells: int) -> int | None:
-    """ADMM iterations before the stage for ``cells`` unknown cells (``WAITS``), or None:
-    only at the end of the run."""
-    for top, iterations in WAITS:
+PENALTY_WAITS = ((144, 500), (256, 1000), (MAX_CELLS, 2000))
+"""``WAITS`` of the penalty, whose method costs less (its rows go with their residual
+variables: 32² at 15 % random rays 0.73-0.87 s, about 1,500 ADMM iterations, against
+1.7-1.9 s for the ball), so that 577-1,024 cells wait 2,000 iterations, not ``max_iter``.
+Measured on the penalty problems of 768-1,024 cells among 300 seeds of
+``tv_random_problems`` drawn on 20²-32² maps: see the README."""
+
+
+def wait(cells: int, constraint: str = "equality") -> int | None:
+    """ADMM iterations before the stage for ``cells`` unknown cells (``WAITS``, or
+    ``PENALTY_WAITS`` for ``constraint="penalty"``), or None: only at the end of the
+    run."""
+    for top, iterations in PENALTY_WAITS if constraint == "penalty" else WAITS:
         if cells <= top:
             return iterations
     return None

@@ -445,7 +445,7 @@ def _tv(A, b, grid, *, norm, constraint, eps, mu, boundary, zero, nonneg, x0, to
     # certify), or, above its sizes, at the end of the run.
     cone, stage_iter = False, max_iter
     if _CONE_FALLBACK and tv_cone.available(solver):
-        wait = tv_cone.wait(solver.keep.size)
+        wait = tv_cone.wait(solver.keep.size, solver.constraint)
         if wait is None:
             cone = max_iter >= _CONE_END_MIN
         elif max_iter > wait:
