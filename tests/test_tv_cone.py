@@ -103,12 +103,16 @@ def test_random_cone_qps_match_clarabel(seed) -> None:
 
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_residual_rows_are_eliminated_with_their_private_variables(seed, monkeypatch) -> None:
+@pytest.mark.parametrize(("seed", "trailing_f"), [(0, 0), (1, 0), (2, 0), (3, 0), (0, 2)])
+def test_residual_rows_are_eliminated_with_their_private_variables(seed, trailing_f,
+                                                                   monkeypatch) -> None:
     """QPs like the TV penalty's: x = (f, r), rows A f − c r = b with each r_i in its own
     row only and weighted by P, more rows (9) than f has entries (5), cones on f.  The
     Newton step eliminates r and the rows (a 5 × 5 factor, no 9 × 9 Schur complement),
-    and the optimum is cvxpy + Clarabel's."""
+    and the optimum is cvxpy + Clarabel's.  With an entry of f declared trailing
+    (``trailing_f`` = 2 entries of f that no row reads and cones couple) the rows are
+    still private but the trailing block is not diagonal: the plain Schur path is taken,
+    on the whole x, and gives the same optimum."""
     import seethrough.solvers._cone_ipm as ipm
 
     rng = np.random.default_rng(100 + seed)
@@ -118,6 +122,8 @@ def test_residual_rows_are_eliminated_with_their_private_variables(seed, monkeyp
     G = np.hstack([g_f, np.zeros((cones.size, m))])
     h = g_f @ rng.standard_normal(n_f) + _interior(cones, rng)
     a_f = rng.standard_normal((m, n_f))
+    if trailing_f:
+        a_f[:, n_f - trailing_f:] = 0.0
     c = rng.uniform(0.5, 2.0, m) * rng.choice([-1.0, 1.0], m)
     A = np.hstack([a_f, np.diag(c)])
     b = rng.standard_normal(m)
@@ -133,8 +139,12 @@ def test_residual_rows_are_eliminated_with_their_private_variables(seed, monkeyp
 
     monkeypatch.setattr(ipm._KKT, "__init__", spy)
     res = solve(ConeProblem(q=q, G=sp.csr_array(G), h=h, n_linear=n_lin, soc_dims=dims,
-                            A=sp.csr_array(A), b=b, P=sp.csr_array(P), n_dense=n_f))
-    assert seen and all(private and size == n_f for private, size in seen)
+                            A=sp.csr_array(A), b=b, P=sp.csr_array(P),
+                            n_dense=n_f - trailing_f))
+    if trailing_f:
+        assert seen and all(not private and size == n_f + m for private, size in seen)
+    else:
+        assert seen and all(private and size == n_f for private, size in seen)
     x = cp.Variable(n_f + m)
     slack = h - G @ x
     cons = [slack[:n_lin] >= 0, A @ x == b]

@@ -309,6 +309,9 @@ class _KKT:
         if abs(h_dd).sum() > np.abs(d).sum() * (1 + 1e-15) or not (d > 0).all():
             k = n  # not diagonal after all
             d = np.zeros(0)
+            if self.private is not None:  # the rows' variables are not trailing then
+                self.private = None
+                H = sp.csr_array(H + self.A.T @ self.A)
         self.k = k
         # Ridges relative to each diagonal entry keep the factors defined where the problem
         # leaves a direction free (e.g. the constants, with periodic differences and empty
