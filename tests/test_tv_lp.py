@@ -102,3 +102,30 @@ def test_a_vertex_that_does_not_certify_is_not_taken(monkeypatch) -> None:
     assert abs(out.objective - ref.objective) <= 1e-4 * abs(ref.objective)
     assert out.info["lower_bound"] <= ref.objective * (1 + 1e-8)
     assert out.info.get("stage") != "lp vertex"
+
+
+def test_highs_gets_the_data_scaled_and_a_time_limit(monkeypatch) -> None:
+    """Data of 5e6 (``tv_random_problems``' "large"): HiGHS's tolerances are absolute, and
+    a 28² problem took it 37 s unscaled against 0.3 s scaled.  HiGHS now sees b / max|b|
+    and a time limit, and the vertex scaled back is certified at the optimum of the
+    problem (cvxpy on the same scaled data, times the scale)."""
+    grid, A, b = random_fig13_instance(24, 0)
+    b = 5e6 * b
+    seen = {}
+    real = lp_module.linprog
+
+    def spy(*args, **kwargs):
+        seen["b_max"] = float(np.abs(kwargs["b_eq"]).max())
+        seen["options"] = kwargs.get("options")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(lp_module, "linprog", spy)
+    out = tv(A, b, grid, tol=1e-6, max_iter=5000)
+    assert out.status == OPTIMAL and out.info["stage"] == "lp vertex"
+    assert seen["b_max"] == pytest.approx(1.0, rel=1e-12)
+    assert seen["options"] == {"time_limit": lp_module.TIME_LIMIT}
+    scale = float(np.abs(b).max())
+    ref = formulations.tv(A, b / scale, grid)
+    assert ref.status == "optimal"
+    assert abs(out.objective - scale * ref.objective) <= 1e-6 * scale * ref.objective
+    assert out.info["residual"] <= 1e-9 * np.linalg.norm(b)

@@ -40,6 +40,9 @@ from seethrough.solvers._tv_metric_split import certified_stage
 MAX_CELLS = 1024
 """Largest number of unknown cells handed to HiGHS (32²; see the module docstring:
 faster than ADMM up to 32², slower from 36²)."""
+TIME_LIMIT = 5.0
+"""Seconds HiGHS may take (20 times its 0.25 s at 32²); past them ADMM goes on.  Its
+tolerances are absolute: with b of 5e6 unscaled, a 28² problem took 37 s (scaled, 0.3 s)."""
 
 
 def available(s: Any) -> bool:
@@ -64,11 +67,16 @@ def solve_vertex(s: Any, first: dict) -> dict | None:
     eye = sp.identity(e, format="csr")
     a_eq = sp.vstack([sp.hstack([De, -eye, eye]),
                       sp.hstack([A, sp.csr_array((m, 2 * e))])]).tocsc()
-    b_eq = np.concatenate([np.zeros(e), s.b_eff])
+    # The LP is homogeneous in b (f and the objective scale with it, the duals do not):
+    # HiGHS gets b / max|b|, its tolerances being absolute.
+    scale = float(np.abs(s.b_eff).max(initial=0.0))
+    scale = scale if scale > 0 else 1.0
+    b_eq = np.concatenate([np.zeros(e), s.b_eff / scale])
     cost = np.concatenate([np.zeros(n), np.ones(2 * e)])
     low = 0.0 if s.nonneg else None
     bounds = [(low, None)] * n + [(0.0, None)] * (2 * e)
-    res = linprog(cost, A_eq=a_eq, b_eq=b_eq, bounds=bounds, method="highs-ipm")
+    res = linprog(cost, A_eq=a_eq, b_eq=b_eq, bounds=bounds, method="highs-ipm",
+                  options={"time_limit": TIME_LIMIT})
     seconds = time.perf_counter() - t0
     if res.status != 0 or res.x is None or res.eqlin is None:
         return None
@@ -77,5 +85,5 @@ def solve_vertex(s: Any, first: dict) -> dict | None:
     nu = np.asarray(res.eqlin.marginals, dtype=float)
     z = np.zeros(2 * s.n)
     z[edges] = -nu[:e]
-    return certified_stage(s, first, res.x[:n], z.reshape(2, *s.shape), nu[e:],
+    return certified_stage(s, first, res.x[:n] * scale, z.reshape(2, *s.shape), nu[e:],
                            stage="lp vertex", lp_seconds=seconds)
