@@ -877,3 +877,26 @@ def test_support_projection_is_the_nearest_point_of_the_affine_set(case) -> None
     got = tv_module._project_affine(sp.csr_array(A), b, v)
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-10)
     np.testing.assert_allclose(A @ got, b, rtol=1e-10, atol=1e-10)
+
+
+def test_nonneg_equality_that_no_map_fits_is_found_infeasible_early(monkeypatch) -> None:
+    """Noisy dense rays on 16 × 32 with f ≥ 0 and zero cells (``tv_random_problems``'
+    draw 115 on larger maps): no f ≥ 0 fits them, which cvxpy confirms.  HiGHS's presolve
+    alone could not tell, and the run went to max_iter = 5,000 (13.6 s) before the full
+    LP said so; the early question after 300 iterations now asks the full LP on problems
+    this small."""
+    import experiments.random_problems as rp
+    import formulations
+
+    monkeypatch.setattr(rp, "_SHAPES", ((20, 20), (24, 24), (28, 28), (32, 32), (20, 24),
+                                        (16, 32), (24, 32), (32, 32)))
+    p = rp.random_tv_problem(115, "equality")
+    A, b, grid, kw = p["A"], p["b"], p["grid"], p["kwargs"]
+    assert grid == (16, 32) and kw["nonneg"] and p["data"] == "noisy"
+    with pytest.raises(formulations.InfeasibleProblemError):
+        formulations.tv(A, b, grid, **kw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        out = tv(A, b, grid, **kw)
+    assert out.status == INFEASIBLE
+    assert out.n_iter <= 400  # the early question comes after 300 iterations

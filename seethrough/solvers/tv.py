@@ -82,6 +82,13 @@ _FEASIBILITY_AT = 300
 """A run with no feasible point after this many iterations asks once whether one exists
 (:func:`_no_feasible_point`): infeasible data used to run all ``max_iter`` iterations first
 (5,000 iterations, 0.4-4 s on 8 × 8 and 32 × 32 problems)."""
+_EARLY_LP_ENTRIES = 4e5
+"""Up to this many entries of A (32² at 15 %: 1.6e5; 32² with 390 rays) the early
+feasibility question of f ≥ 0 equality data is the full LP, not HiGHS's presolve alone:
+on feasible data 13 ms at 24² and 29 ms at 32² (48², 8e5 entries: 0.25 s, against 45 ms
+for the presolve).  Noisy rays that no f ≥ 0 fits, which the presolve cannot decide, ran
+all 5,000 iterations to be declared infeasible: 13.6 s on 16 × 32 with 154 rays, 26 s on
+32² with 197 dense rays; the LP says so in 0.3 s each."""
 _SPLIT_AFTER = 100
 """Iterations of the first stage before the second (anisotropic or isotropic penalty, every
 cell unknown, no bound; see :func:`_two_stages`).  Coordinated equality data certify
@@ -587,7 +594,8 @@ def _no_feasible_point(solver: _ADMM, *, nonneg: bool, early: bool = False) -> s
     trusted only when the fit converged.  (Equality without ``nonneg`` is decided by the
     projector's consistency check.)  ``early`` (asked during a run that may still
     find a point): only the cheap verdicts, HiGHS's presolve (the full LP took
-    0.8 s at 64² and over 3 minutes at 128² on feasible data) and dense fits of
+    0.8 s at 64² and over 3 minutes at 128² on feasible data; the full LP up to
+    ``_EARLY_LP_ENTRIES`` entries of A) and dense fits of
     at most 4e6 entries (Lawson-Hanson NNLS: 2 s at 64²); otherwise no verdict,
     and the run goes on.  At the end of a run the LP is solved in full up to
     1e7 entries of A (presolve only above), the dense fits up to 4e7.
@@ -598,8 +606,10 @@ def _no_feasible_point(solver: _ADMM, *, nonneg: bool, early: bool = False) -> s
         if not nonneg:
             return None
         A_k, b_k = solver.proj.A, solver.proj.b
-        # The full LP only where it is affordable (64²: 0.8 s; 128²: no answer in 3 min).
-        presolve_only = early or A_k.shape[0] * A_k.shape[1] > 1e7
+        # The full LP only where it is affordable (64²: 0.8 s; 128²: no answer in 3 min),
+        # and early only on small problems (_EARLY_LP_ENTRIES).
+        entries = A_k.shape[0] * A_k.shape[1]
+        presolve_only = (early and entries > _EARLY_LP_ENTRIES) or entries > 1e7
         res = linprog(np.zeros(A_k.shape[1]), A_eq=A_k, b_eq=b_k, bounds=(0, None),
                       method="highs", options={"maxiter": 0} if presolve_only else {})
         if res.status == 2:
