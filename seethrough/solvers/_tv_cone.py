@@ -19,8 +19,9 @@ the two rows of each difference, or minus the (u₁, u₂) part of each cell's c
 cone multiplier.  So ``Dᵀz = Aᵀy`` (+ the bound's
 multiplier), the convention of :mod:`seethrough.solvers._tv_certificate`.
 
-Used once ADMM has spent ``wait(cells)`` iterations uncertified on at most ``MAX_CELLS``
-unknown cells (above 576, only at the end of a run that reached ``max_iter``): ADMM's slow tail
+Used once ADMM has spent ``wait(cells, constraint)`` iterations uncertified on at most
+``MAX_CELLS`` unknown cells (above 576, only at the end of a run that reached ``max_iter``,
+but for the penalty): ADMM's slow tail
 on small problems (mostly the isotropic norm and penalties with data of 1e±6), where
 the interior point method needs 10-30 dense Newton steps.  Its point is made feasible
 by the solver's own projector and certified like any ADMM multiplier, so a poor answer
