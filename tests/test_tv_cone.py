@@ -103,6 +103,35 @@ def test_random_cone_qps_match_clarabel(seed) -> None:
 
 
 
+
+@pytest.mark.parametrize("seed", range(3))
+def test_newton_steps_with_a_big_cone_solve_the_unreduced_system(seed) -> None:
+    """A cone of 25 rows (formed densely, its W⁻² as G_bᵀG_b plus a rank-2 term) beside
+    small ones, at a random interior scaling: without refinement the step already
+    satisfies P Δx + AᵀΔy + GᵀΔz = r_x, A Δx = r_y and G Δx − W²Δz = r_z (the dense
+    textbook system) to 1e-9."""
+    from seethrough.solvers._cone_ipm import _KKT
+
+    rng = np.random.default_rng(200 + seed)
+    n, n_lin, dims = 7, 4, [3, 25]
+    cones = _Cones(n_lin, dims)
+    G = rng.standard_normal((cones.size, n))
+    A = rng.standard_normal((2, n))
+    M = rng.standard_normal((n, n))
+    prob = ConeProblem(q=np.zeros(n), G=sp.csr_array(G), h=np.zeros(cones.size),
+                       n_linear=n_lin, soc_dims=dims, A=sp.csr_array(A), b=np.zeros(2),
+                       P=M.T @ M if seed else None)
+    sc = _Scaling(cones, _interior(cones, rng), _interior(cones, rng))
+    kkt = _KKT(prob, sc, cones)
+    rx, ry, rz = rng.standard_normal(n), rng.standard_normal(2), rng.standard_normal(cones.size)
+    dx, dy, dz = kkt.solve(rx, ry, rz, refine=0)
+    W2 = np.column_stack([sc.apply(sc.apply(e)) for e in np.eye(cones.size)])
+    P = np.zeros((n, n)) if prob.P is None else prob.P
+    scale = max(np.abs(rx).max(), np.abs(ry).max(), np.abs(rz).max())
+    assert np.abs(P @ dx + A.T @ dy + G.T @ dz - rx).max() <= 1e-9 * scale
+    assert np.abs(A @ dx - ry).max() <= 1e-9 * scale
+    assert np.abs(G @ dx - W2 @ dz - rz).max() <= 1e-9 * scale * max(1.0, np.abs(W2).max())
+
 @pytest.mark.parametrize(("seed", "trailing_f"), [(0, 0), (1, 0), (2, 0), (3, 0), (0, 2)])
 def test_residual_rows_are_eliminated_with_their_private_variables(seed, trailing_f,
                                                                    monkeypatch) -> None:

@@ -271,8 +271,10 @@ class _KKT:
     """
 
     def __init__(self, prob: ConeProblem, scaling: _Scaling | None, cones: _Cones,
-                 private: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+                 private: tuple[np.ndarray, np.ndarray] | None = None,
+                 grams: dict | None = None) -> None:
         self.prob, self.scaling = prob, scaling
+        grams = {} if grams is None else grams
         G = prob.G
         n = G.shape[1]
         k = n if prob.n_dense is None else prob.n_dense
@@ -327,10 +329,27 @@ class _KKT:
                     continue
                 for c in range(cnt):
                     a = start + c * dim
-                    rows = G[a:a + dim, :k].toarray()
-                    if scaling is not None:
-                        rows = scaling.apply_cone(rows, gi, c, inverse=True)
-                    h_ff += rows.T @ rows
+                    g_b = G[a:a + dim, :k]
+                    if (gi, c) not in grams:
+                        grams[gi, c] = (g_b.T @ g_b).toarray()
+                    if scaling is None:
+                        h_ff += grams[gi, c]
+                        continue
+                    # W⁻¹ = (2uuᵀ − J)/β on this cone, so W⁻² = (I + 4(uᵀu)uuᵀ − 2u(Ju)ᵀ
+                    # − 2(Ju)uᵀ)/β²: G_bᵀG_b, formed once, and a rank-2 term (measured on
+                    # a 32² ball of 1,529 rays: the dense W⁻¹G_b and its Gram took 0.04 s
+                    # a step).
+                    vv, scale = scaling._factors(gi, inverse=True)
+                    u, inv_beta = vv[c], scale[c]
+                    ju = u.copy()
+                    ju[1:] *= -1.0
+                    pu = g_b.T @ u
+                    pj = g_b.T @ ju
+                    h_ff += inv_beta**2 * grams[gi, c]
+                    h_ff += (4.0 * inv_beta**2 * float(u @ u)) * np.outer(pu, pu)
+                    cross = (2.0 * inv_beta**2) * np.outer(pu, pj)
+                    h_ff -= cross
+                    h_ff -= cross.T
         if k < n:
             h_ff -= (self.h_fd @ sp.diags_array(1.0 / self.d) @ self.h_fd.T).toarray()
         if self.private is not None:
@@ -478,7 +497,8 @@ def solve(prob: ConeProblem, *, max_iter: int = 60, feastol: float = 1e-9,
 
     private = (None if m_eq == 0 else _private_columns(
         sp.csr_array(A), G, P, G.shape[1] if prob.n_dense is None else prob.n_dense))
-    kkt = _KKT(prob, None, cones, private)
+    grams: dict = {}  # G_bᵀG_b of the cones formed densely, made once
+    kkt = _KKT(prob, None, cones, private, grams)
     x, y, z = kkt.solve(-q, b if m_eq else np.zeros(0), h)
     s = cones.shifted_inside(-z)
     z = cones.shifted_inside(z)
@@ -521,7 +541,7 @@ def solve(prob: ConeProblem, *, max_iter: int = 60, feastol: float = 1e-9,
         mu = gap / cones.degree
         try:
             sc = _Scaling(cones, s, z)
-            kkt = _KKT(prob, sc, cones, private)
+            kkt = _KKT(prob, sc, cones, private, grams)
         except (np.linalg.LinAlgError, FloatingPointError, ValueError):
             break
         lam = sc.lam
