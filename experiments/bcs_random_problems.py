@@ -106,10 +106,12 @@ def random_bcs_problem(seed: int) -> dict[str, Any]:
 
 
 def _correlation(shape: tuple[int, int], zeta: float, cells: np.ndarray) -> np.ndarray:
-    """S of Sec. IV-A on unit cells from the cell centres' distances."""
-    iy, ix = np.divmod(cells, shape[1])
-    d = np.hypot(iy[:, None] - iy[None, :], ix[:, None] - ix[None, :])
-    return np.exp(-d / zeta)
+    """S of Sec. IV-A on unit cells, restricted to ``cells`` (the benchmark's dense S from
+    the cell centres' distances, independent of seethrough.correlation)."""
+    from experiments.bench_bcs import dense_correlation
+    from seethrough.grid import Grid
+
+    return dense_correlation(Grid(shape), zeta)[np.ix_(cells, cells)]
 
 
 def textbook_posterior(A: np.ndarray, y: np.ndarray, S: np.ndarray, sigma: np.ndarray,

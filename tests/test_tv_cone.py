@@ -26,6 +26,23 @@ def _interior(cones: _Cones, rng: np.random.Generator) -> np.ndarray:
     return cones.shifted_inside(rng.standard_normal(cones.size))
 
 
+def _clarabel_optimum(q, G, h, n_lin, dims, A, b, quadratic=None) -> float:
+    """cvxpy + Clarabel at tolerances of 1e-10 on min qᵀx + quadratic(x) subject to
+    h − G x ∈ R₊^{n_lin} × Q^{dims}, A x = b (the reference of the cone QP tests)."""
+    x = cp.Variable(G.shape[1])
+    slack = h - G @ x
+    cons = [slack[:n_lin] >= 0, A @ x == b]
+    start = n_lin
+    for d in dims:
+        cons.append(cp.SOC(slack[start], slack[start + 1:start + d]))
+        start += d
+    obj = q @ x + (quadratic(x) if quadratic is not None else 0)
+    prob = cp.Problem(cp.Minimize(obj), cons)
+    prob.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    assert prob.status == "optimal"
+    return float(prob.value)
+
+
 def test_nt_scaling_maps_z_and_s_to_the_same_point() -> None:
     """W z = W⁻¹ s = λ (the defining property of the Nesterov-Todd scaling), W W⁻¹ = I,
     and λ ∘ (λ ⊘ r) = r, on random interior points of R₊³ × Q³ × Q³ × Q⁵."""
@@ -42,12 +59,16 @@ def test_nt_scaling_maps_z_and_s_to_the_same_point() -> None:
         r = rng.standard_normal(cones.size)
         np.testing.assert_allclose(cones.product(sc.lam, cones.divide(sc.lam, r)), r,
                                    atol=1e-10)
-        # One cone's rows (the dense path of big cones) against the same block of W⁻¹.
+        # One cone's W⁻² from its rank-2 terms (the path of big cones) against the square
+        # of the same block of W⁻¹.
         for g, (start, dim, cnt) in enumerate(cones.groups):
             for c in range(cnt):
                 a = start + c * dim
-                got = sc.apply_cone(np.eye(dim), g, c, inverse=True)
-                np.testing.assert_allclose(got, W_inv[a:a + dim, a:a + dim], atol=1e-12)
+                u, ju, inv_beta = sc.inverse_square_terms(g, c)
+                got = inv_beta**2 * (np.eye(dim) + 4.0 * (u @ u) * np.outer(u, u)
+                                     - 2.0 * np.outer(u, ju) - 2.0 * np.outer(ju, u))
+                block = W_inv[a:a + dim, a:a + dim]
+                np.testing.assert_allclose(got, block @ block, atol=1e-10)
 
 
 def test_the_step_to_the_cone_boundary_is_the_first_crossing() -> None:
@@ -85,20 +106,11 @@ def test_random_cone_qps_match_clarabel(seed) -> None:
     q = -(G.T @ _interior(cones, rng)) + A.T @ rng.standard_normal(2)
     res = solve(ConeProblem(q=q, G=sp.csr_array(G), h=h, n_linear=n_lin, soc_dims=dims,
                             A=sp.csr_array(A), b=b, P=P))
-    x = cp.Variable(n)
-    slack = h - G @ x
-    cons = [slack[:n_lin] >= 0, A @ x == b]
-    start = n_lin
-    for d in dims:
-        cons.append(cp.SOC(slack[start], slack[start + 1:start + d]))
-        start += d
-    obj = q @ x + (0.5 * cp.quad_form(x, P) if P is not None else 0)
-    prob = cp.Problem(cp.Minimize(obj), cons)
-    prob.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
-    assert prob.status == "optimal"
+    value = _clarabel_optimum(q, G, h, n_lin, dims, A, b,
+                              None if P is None else lambda x: 0.5 * cp.quad_form(x, P))
     assert res.converged
-    assert abs(res.primal_objective - prob.value) <= 1e-7 * max(1.0, abs(prob.value))
-    assert abs(res.dual_objective - prob.value) <= 1e-7 * max(1.0, abs(prob.value))
+    assert abs(res.primal_objective - value) <= 1e-7 * max(1.0, abs(value))
+    assert abs(res.dual_objective - value) <= 1e-7 * max(1.0, abs(value))
     assert np.linalg.norm(A @ res.x - b) <= 1e-8 * max(1.0, np.linalg.norm(b))
 
 
@@ -174,19 +186,11 @@ def test_residual_rows_are_eliminated_with_their_private_variables(seed, trailin
         assert seen and all(not private and size == n_f + m for private, size in seen)
     else:
         assert seen and all(private and size == n_f for private, size in seen)
-    x = cp.Variable(n_f + m)
-    slack = h - G @ x
-    cons = [slack[:n_lin] >= 0, A @ x == b]
-    start = n_lin
-    for d in dims:
-        cons.append(cp.SOC(slack[start], slack[start + 1:start + d]))
-        start += d
-    prob = cp.Problem(cp.Minimize(q @ x + 0.5 * cp.sum(cp.multiply(weights, x[n_f:] ** 2))),
-                      cons)
-    prob.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
-    assert prob.status == "optimal" and res.converged
-    assert abs(res.primal_objective - prob.value) <= 1e-7 * max(1.0, abs(prob.value))
-    assert abs(res.dual_objective - prob.value) <= 1e-7 * max(1.0, abs(prob.value))
+    value = _clarabel_optimum(q, G, h, n_lin, dims, A, b,
+                              lambda x: 0.5 * cp.sum(cp.multiply(weights, x[n_f:] ** 2)))
+    assert res.converged
+    assert abs(res.primal_objective - value) <= 1e-7 * max(1.0, abs(value))
+    assert abs(res.dual_objective - value) <= 1e-7 * max(1.0, abs(value))
     assert np.linalg.norm(A @ res.x - b) <= 1e-8 * max(1.0, np.linalg.norm(b))
 
 
@@ -198,9 +202,10 @@ def test_rows_without_private_variables_keep_the_schur_complement() -> None:
     G = sp.csr_array(np.hstack([np.eye(3), np.zeros((3, 2))]))
     P = sp.diags_array([0.0, 0.0, 0.0, 1.0, 1.0]).tocsr()
     own = sp.csr_array(np.array([[1.0, 0, 0, -1, 0], [0, 1, 0, 0, -2]]))
-    cols, c = _private_columns(own, G, P, 3)
+    cols, c, a_f = _private_columns(own, G, P, 3)
     np.testing.assert_array_equal(cols, [3, 4])
     np.testing.assert_array_equal(c, [-1.0, -2.0])
+    np.testing.assert_array_equal(a_f.toarray(), own.toarray()[:, :3])
     shared = sp.csr_array(np.array([[1.0, 0, 0, -1, 0], [0, 1, 0, -1, 0]]))
     f_only = sp.csr_array(np.array([[1.0, 1, 0, 0, 0]]))
     in_cone = sp.csr_array(np.hstack([np.eye(3), np.eye(3)[:, :2]]))

@@ -225,13 +225,13 @@ class _Scaling:
             out[start:start + dim * cnt] = (scale[:, None] * res).ravel()
         return out
 
-    def apply_cone(self, u: np.ndarray, group: int, index: int, inverse: bool) -> np.ndarray:
-        """W u (or W⁻¹ u) for the rows ``u`` (dim × k) of one cone of a group."""
-        vv, scale = self._factors(group, inverse)
-        v, beta = vv[index], scale[index]
-        ju = u.copy()
-        ju[1:] *= -1.0
-        return beta * (2.0 * np.outer(v, v @ u) - ju)
+    def inverse_square_terms(self, group: int, index: int) -> tuple[np.ndarray, np.ndarray,
+                                                                     float]:
+        """(u, Ju, 1/β) of one cone of a group, with W⁻¹ = (2uuᵀ − J)/β there, so that
+        W⁻² = (I + 4(uᵀu)uuᵀ − 2u(Ju)ᵀ − 2(Ju)uᵀ)/β² (J² = I)."""
+        u, inv_beta = self._factors(group, inverse=True)
+        v, _ = self._factors(group, inverse=False)  # J u = v
+        return u[index], v[index], float(inv_beta[index])
 
     def block_matrix(self, inverse: bool = True, max_dim: int | None = None) -> sp.csr_array:
         """W⁻¹ (or W) as a sparse block-diagonal matrix (without the cones of more than
@@ -271,7 +271,7 @@ class _KKT:
     """
 
     def __init__(self, prob: ConeProblem, scaling: _Scaling | None, cones: _Cones,
-                 private: tuple[np.ndarray, np.ndarray] | None = None,
+                 private: tuple[np.ndarray, np.ndarray, sp.csr_array] | None = None,
                  grams: dict | None = None) -> None:
         self.prob, self.scaling = prob, scaling
         grams = {} if grams is None else grams
@@ -328,24 +328,21 @@ class _KKT:
                 if dim <= _DENSE_CONE:
                     continue
                 for c in range(cnt):
-                    a = start + c * dim
-                    g_b = G[a:a + dim, :k]
                     if (gi, c) not in grams:
-                        grams[gi, c] = (g_b.T @ g_b).toarray()
+                        a = start + c * dim
+                        g_b = sp.csr_array(G[a:a + dim, :k])
+                        grams[gi, c] = (g_b, (g_b.T @ g_b).toarray())
+                    g_b, gram = grams[gi, c]
                     if scaling is None:
-                        h_ff += grams[gi, c]
+                        h_ff += gram
                         continue
-                    # W⁻¹ = (2uuᵀ − J)/β on this cone, so W⁻² = (I + 4(uᵀu)uuᵀ − 2u(Ju)ᵀ
-                    # − 2(Ju)uᵀ)/β²: G_bᵀG_b, formed once, and a rank-2 term (measured on
-                    # a 32² ball of 1,529 rays: the dense W⁻¹G_b and its Gram took 0.04 s
-                    # a step).
-                    vv, scale = scaling._factors(gi, inverse=True)
-                    u, inv_beta = vv[c], scale[c]
-                    ju = u.copy()
-                    ju[1:] *= -1.0
+                    # G_bᵀW⁻²G_b as G_bᵀG_b, formed once, and a rank-2 term (measured on a
+                    # 32² ball of 1,529 rays: the dense W⁻¹G_b and its Gram took 0.04 s a
+                    # step).
+                    u, ju, inv_beta = scaling.inverse_square_terms(gi, c)
                     pu = g_b.T @ u
                     pj = g_b.T @ ju
-                    h_ff += inv_beta**2 * grams[gi, c]
+                    h_ff += inv_beta**2 * gram
                     h_ff += (4.0 * inv_beta**2 * float(u @ u)) * np.outer(pu, pu)
                     cross = (2.0 * inv_beta**2) * np.outer(pu, pj)
                     h_ff -= cross
@@ -357,8 +354,7 @@ class _KKT:
             # the rows' multipliers adds A_fᵀ diag(P_rr / c²) A_f, a k × k term, where the
             # Schur complement of the rows would be m × m (measured on a 32² penalty with
             # 1,470 rays: 0.63 s per Newton step).
-            cols, c = self.private
-            a_f = sp.csr_array(self.A[:, :k])
+            cols, c, a_f = self.private
             self.a_f, self.c, self.r_cols = a_f, c, cols
             self.d_r = self.d[cols - k]
             h_ff += (a_f.T @ sp.diags_array(self.d_r / c**2) @ a_f).toarray()
@@ -443,10 +439,11 @@ class _KKT:
 
 
 def _private_columns(A: sp.csr_array, G: sp.csr_array, P: np.ndarray | sp.csr_array | None,
-                     k: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """The columns r_i (and coefficients c_i) if every equality row i has exactly one
-    entry among the trailing variables (from ``k`` on), in a column of its own that no
-    cone and no off-diagonal entry of P touches and P weighs positively; else None."""
+                     k: int) -> tuple[np.ndarray, np.ndarray, sp.csr_array] | None:
+    """The columns r_i, coefficients c_i and leading block A_f = A[:, :k] if every equality
+    row i has exactly one entry among the trailing variables (from ``k`` on), in a column
+    of its own that no cone and no off-diagonal entry of P touches and P weighs
+    positively; else None."""
     tail = sp.csr_array(A[:, k:])
     m = A.shape[0]
     if tail.nnz != m or not np.all(np.diff(tail.indptr) == 1):
@@ -461,7 +458,7 @@ def _private_columns(A: sp.csr_array, G: sp.csr_array, P: np.ndarray | sp.csr_ar
     diag = P.diagonal()[cols]
     if p_cols.nnz != m or not np.all(diag > 0):
         return None
-    return cols, tail.data.astype(float)
+    return cols, tail.data.astype(float), sp.csr_array(A[:, :k])
 
 
 def _direction(cones: _Cones, sc: _Scaling, kkt: _KKT, residual: tuple, rc: np.ndarray):
@@ -497,7 +494,7 @@ def solve(prob: ConeProblem, *, max_iter: int = 60, feastol: float = 1e-9,
 
     private = (None if m_eq == 0 else _private_columns(
         sp.csr_array(A), G, P, G.shape[1] if prob.n_dense is None else prob.n_dense))
-    grams: dict = {}  # G_bᵀG_b of the cones formed densely, made once
+    grams: dict = {}  # (G_b, G_bᵀG_b) of the cones formed densely, made once
     kkt = _KKT(prob, None, cones, private, grams)
     x, y, z = kkt.solve(-q, b if m_eq else np.zeros(0), h)
     s = cones.shifted_inside(-z)
