@@ -129,3 +129,23 @@ def test_a_forced_form_outside_its_regime_is_reported_not_failed() -> None:
     assert not forced["in_regime"] and forced["failed"] == 0.0
     assert forced["var_error"] > 1e-6
     assert auto["in_regime"] and auto["worst_error"] <= 1e-6
+
+
+
+@pytest.mark.parametrize("seed", [854984837, 2551927091, 648320671])
+def test_truncated_s_is_exact_where_an_explicit_inverse_cancels(seed, monkeypatch) -> None:
+    """Three of the five problems (of 1,500) where the truncated S missed diag Σ by
+    2e-6-3e-4 of its largest value: ζ = 0.2 cells, σ_k over four decades, σ₀ = 0 or
+    small.  Its q_k = w_kᵀC⁻¹w_k read from an explicit C⁻¹ cancelled; the rows whose
+    rounding estimate is large are now recomputed as sums of squares, which brings the
+    error to that of the dense path.  Without the recomputation the miss is back."""
+    import seethrough.solvers._bcs_engine as engine
+
+    sparse = random_bcs_trial(seed, form="auto", correlation_method="sparse")
+    dense = random_bcs_trial(seed, form="auto", correlation_method="dense")
+    assert sparse["in_regime"] and sparse["posed"] and sparse["failed"] == 0.0
+    assert sparse["var_error"] <= 1e-8
+    assert sparse["var_error"] <= 10 * max(dense["var_error"], 1e-10)
+    monkeypatch.setattr(engine, "QUADRATIC_TOL", math.inf)
+    unfixed = random_bcs_trial(seed, form="auto", correlation_method="sparse")
+    assert unfixed["var_error"] > 1e-6

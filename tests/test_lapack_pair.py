@@ -69,6 +69,21 @@ def test_times_upper_matches_product(n):
     np.testing.assert_allclose(b, expected, rtol=0, atol=1e-12 * np.abs(expected).max())
 
 
+@pytest.mark.parametrize("k", [1, 2, 5])
+def test_times_upper_of_one_column_with_any_column_stride(k):
+    """A k × 1 block of a C-ordered array (numpy calls it Fortran-ordered, column stride
+    8 bytes): LAPACK needs a leading dimension ≥ k, not the stride (which gave DTRMM's
+    "parameter 11 had an illegal value" and left b unchanged)."""
+    rng = np.random.default_rng(k)
+    b = np.ascontiguousarray(rng.standard_normal((k, 1)))
+    assert b.flags.f_contiguous and b.strides[1] == 8
+    x = np.asfortranarray([[2.5]])
+    expected = b * 2.5
+    with single_thread_blas():
+        pair.times_upper(b, x)
+    np.testing.assert_allclose(b, expected, rtol=1e-15)
+
+
 @pytest.mark.parametrize(("n", "bad"), [(5, 3), (300, 10), (300, 201), (517, 516)])
 def test_not_positive_definite_reports_the_minor_like_lapack(n, bad):
     C = spd(n)

@@ -28,10 +28,13 @@ measurement space (m ≤ p, p = number of cells with σ_k > 0)
     substitution, Du Croz & Higham 1992, and runs at level-3 speed); with a
     truncated (sparse) S, W is sparse and diag Σ reads C_ss⁻¹ = L⁻ᵀL⁻¹ (XXᵀ
     of the same inverse) only at the pairs of rays that meet in each row of
-    W.  The Cholesky factor, the inverse and XXᵀ run as two-thread block
-    algorithms (:mod:`seethrough.solvers._lapack_pair`).  W's sparsity pattern depends only on
-    which σ_k are > 0: it is built once and each iteration recomputes its
-    values.  Neither R nor an unfloored C is ever inverted.
+    W; the rows where that form's estimated rounding (which an ill-conditioned
+    C makes large) exceeds ``QUADRATIC_TOL`` · max Σ_jj are recomputed as the
+    sums of squares of the dense path (``_exact_quadratic``).  The Cholesky
+    factor, the inverse and XXᵀ run as two-thread block algorithms
+    (:mod:`seethrough.solvers._lapack_pair`).  W's sparsity pattern depends
+    only on which σ_k are > 0: it is built once and each iteration recomputes
+    its values.  Neither R nor an unfloored C is ever inverted.
 
 cell space (p < m)
     with S_PP = L_F L_Fᵀ (Cholesky of the correlation of the active cells, or
@@ -72,6 +75,26 @@ PIVOT_FLOOR = 1e-13
 Rounding in C is about m·eps·max C_ii ≈ 1e-13 for m ≈ 600: a pivot below
 that carries no information that survives double precision."""
 
+QUADRATIC_TOL = 1e-7
+"""Largest estimated rounding error of a term Σ_kk = σ_k²(1 − w_kᵀC⁻¹w_k) of diag Σ read
+from the explicit C⁻¹ of the sparse path, relative to max_j Σ_jj; rows above it are
+recomputed as sums of squares.  At 128 × 128 (case (a) of ``experiments.bench_bcs``)
+this recomputes 71 rows per EM iteration on average, 2.4 s of a 69 s run; 1e-8 would
+take 184 rows and 5.3 s."""
+
+QUADRATIC_SAFETY = 4.0
+"""Factor on the √r·eps·f_k model of that error, f_k = Σ_j (w_kj √(C⁻¹)_jj)² (rounding
+errors of random sign in the r-term entries of C⁻¹ and the terms of the form).
+Measured errors stay within 1.4 of the model on 1,505 random problems of 4 × 4 to
+8 × 8 cells and within 0.25 at 128 × 128 (r ≈ 2,400)."""
+
+_EXACT_BLOCK = 256
+"""Rows of W recomputed per triangular product (a 256 × r work array)."""
+
+_PROBE_ROWS = 16
+"""Rows whose Σ_kk is computed exactly to bound max_j Σ_jj from below."""
+
+_EPS = float(np.finfo(float).eps)
 _LOG_2PI = math.log(2.0 * math.pi)
 
 
@@ -171,6 +194,7 @@ class PosteriorEngine:
         self._pattern: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._stencil: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._cell_cache: dict[str, Any] = {}
+        self.exact_rows = 0  # rows of W whose q_k was recomputed (``_exact_quadratic``)
         self._repeat, self._origin, self._ratio = _repeated_rays(self.A)
         self._A2 = self.A.multiply(self.A).tocsr()
         self._buffers: dict[str, np.ndarray] = {}
@@ -405,6 +429,19 @@ class PosteriorEngine:
             Uf, s, d = np.zeros((0, 0), order="F"), core, core
         r = s.size
         ys = y[core[s]]
+        # The core rays below the floor and the repeats: K_{rows,s} and K_rows,rows.
+        if reps.size:
+            where = np.full(m, -1, dtype=np.int64)
+            where[core] = np.arange(nc)
+            src = where[self._origin[reps]]
+            ratio = self._ratio[reps]
+        else:
+            src, ratio = np.zeros(0, dtype=np.int64), np.zeros(0)
+        rows = np.concatenate([d, src])
+        scale = np.concatenate([np.ones(d.size), ratio])
+        Kds = K[np.maximum.outer(rows, s), np.minimum.outer(rows, s)] * scale[:, None]
+        schur = kdiag[rows] * scale**2
+        fixed = None
         if r:
             # C_ss = UᵀU: v = U⁻ᵀ y_s, c = U⁻¹ v = C_ss⁻¹ y_s.
             v, _ = lapack.dtrtrs(Uf, ys, lower=0, trans=1)
@@ -415,7 +452,13 @@ class PosteriorEngine:
             # level-3 BLAS speed.
             X = Uf
             pair.inverse_upper(X)
+            if rows.size:
+                # k_jᵀ C_ss⁻¹ k_j = ‖Xᵀk_j‖²: a sum of squares, before X becomes C_ss⁻¹.
+                G = np.array(Kds, order="F")  # a copy: Kds is still needed
+                pair.times_upper(G, X)
+                schur = schur - np.einsum("ij,ij->i", G, G)
             if Wt is None:
+                fixed = self._exact_quadratic(X, w_ptr, w_ind, w_val, core[s], sigma)
                 cinv = X
                 pair.lauum_upper(cinv)  # C_ss⁻¹ = X Xᵀ (upper)
                 tr_cinv = float(np.trace(cinv))
@@ -443,6 +486,8 @@ class PosteriorEngine:
             wc = np.empty(self.n)
             kern.selected_quadratic(w_ptr, w_ind, w_val, pos, cinv_lower, cray, kern.n_blocks(),
                                     q, wc)
+            if fixed is not None:
+                q[fixed[0]] = fixed[1]
             mean = sigma * wc
         else:
             Ws = Wt if r == nc else Wt[s]
@@ -460,30 +505,8 @@ class PosteriorEngine:
         # Kept rays: exact identities (no cancellation); left-out rays: directly.
         resid2 = float(sigma0**4 * (c @ c))
         trace_asa = float(sigma0**2 * (r - sigma0**2 * tr_cinv))
-        if d.size or reps.size:
-            # K_{D,s} and K_DD for the core rays below the floor and for the repeats.
-            if reps.size:
-                where = np.full(m, -1, dtype=np.int64)
-                where[core] = np.arange(nc)
-                src = where[self._origin[reps]]
-                ratio = self._ratio[reps]
-            else:
-                src, ratio = np.zeros(0, dtype=np.int64), np.zeros(0)
-            rows = np.concatenate([d, src])
-            scale = np.concatenate([np.ones(d.size), ratio])
-            # K_{rows,s} from K's lower triangle.
-            Kds = K[np.maximum.outer(rows, s), np.minimum.outer(rows, s)] * scale[:, None]
-            kdd = kdiag[rows] * scale**2
+        if rows.size:
             rd = y[np.concatenate([core[d], reps])] - Kds @ c
-            schur = kdd
-            if r:
-                # k_jᵀ C_ss⁻¹ k_j: ‖U⁻ᵀk_j‖² = ‖Xᵀk_j‖² (dense path), or from C_ss⁻¹ itself.
-                if Wt is None:
-                    G = blas.dsymm(1.0, cinv, Kds.T, lower=0)
-                    schur = schur - np.einsum("ij,ij->j", Kds.T, G)
-                else:
-                    G = blas.dtrmm(1.0, X, Kds.T, trans_a=1, lower=0)
-                    schur = schur - np.einsum("ij,ij->j", G, G)
             resid2 += float(rd @ rd)
             trace_asa += float(np.sum(np.maximum(schur, 0.0)))
         r2_dead = float(y[dead] @ y[dead])
@@ -501,6 +524,64 @@ class PosteriorEngine:
             quad = float(cfull @ blas.dsymv(1.0, K.T, cfull, lower=0))
         return Posterior(mean, var, gamma, trace_asa, resid2, noise_dof, logev, quad, r,
                          "measurement")
+
+    def _exact_quadratic(self, X: np.ndarray, w_ptr: np.ndarray, w_ind: np.ndarray,
+                         w_val: np.ndarray, kept: np.ndarray,
+                         sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """q_k = ‖Xᵀw_k‖² for the rows of W whose w_kᵀC⁻¹w_k the explicit C⁻¹ would miss.
+
+        ``X`` = U⁻¹ (C_ss = UᵀU, so C_ss⁻¹ = XXᵀ), before it is overwritten by C_ss⁻¹;
+        ``kept`` the rays of s in X's order.  Read from the explicit C⁻¹, q_k has a
+        rounding error of about √r·eps·f_k, f_k = Σ_j (w_kj d_j)², d_j = √(C⁻¹)_jj
+        (each entry of C⁻¹ is an r-term sum of scale d_i d_j), which exceeds q_k ≤ 1
+        by far when an ill-conditioned C cancels (σ₀ = 0 or small, σ_k over
+        decades); Σ_kk = σ_k²(1 − q_k) then misses by σ_k² times that error.  Where
+        ``QUADRATIC_SAFETY`` times this estimate exceeds ``QUADRATIC_TOL`` times a
+        lower bound of max_j Σ_jj, q_k is recomputed as the sum of squares that the
+        dense path forms, in blocks of rows of W through the two-thread triangular
+        product (r² flops per row).  The lower bound: q_j ≤ e_j = (Σ_i |w_ji| d_i)²
+        (Cauchy–Schwarz), so Σ_jj ≥ σ_j²(1 − e_j); and Σ_jj itself, computed
+        exactly, for the ``_PROBE_ROWS`` rows of largest σ_j²/(1 + e_j).  Returns
+        (rows, their q) or None.
+        """
+        r = X.shape[0]
+        pos = np.full(self.m, -1, dtype=np.int64)
+        pos[kept] = np.arange(r)
+        d = np.sqrt(kern.upper_row_sumsq(X.T, kern.n_blocks()))
+        e = np.empty(self.n)
+        f = np.empty(self.n)
+        kern.quadratic_scale(w_ptr, w_ind, w_val, pos, d, e, f)
+        s2 = sigma**2
+        err = QUADRATIC_SAFETY * math.sqrt(r) * _EPS * f * s2
+        low = float(np.max(s2 * np.clip(1.0 - e, 0.0, 1.0), initial=0.0))
+        if not np.any(err > QUADRATIC_TOL * low):
+            return None
+        probe = np.argsort(-s2 / (1.0 + e), kind="stable")[:_PROBE_ROWS]
+        q_probe = self._sums_of_squares(X, w_ptr, w_ind, w_val, pos, probe)
+        low = max(low, float(np.max(s2[probe] * (1.0 - np.clip(q_probe, 0.0, 1.0)))))
+        flagged = err > QUADRATIC_TOL * low
+        flagged[probe] = False
+        rows = np.flatnonzero(flagged)
+        q = self._sums_of_squares(X, w_ptr, w_ind, w_val, pos, rows)
+        self.exact_rows += rows.size + probe.size
+        return np.concatenate([probe, rows]), np.concatenate([q_probe, q])
+
+    @staticmethod
+    def _sums_of_squares(X: np.ndarray, w_ptr: np.ndarray, w_ind: np.ndarray,
+                         w_val: np.ndarray, pos: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """‖Xᵀw_k‖² for the given rows k of W (``pos``: ray → row of X, −1 if not in C)."""
+        r = X.shape[0]
+        q = np.empty(rows.size)
+        if not rows.size:
+            return q
+        work = np.empty(min(rows.size, _EXACT_BLOCK) * r)
+        for lo in range(0, rows.size, _EXACT_BLOCK):
+            part = rows[lo:lo + _EXACT_BLOCK]
+            Z = work[:part.size * r].reshape((part.size, r), order="F")  # its own leading dim
+            kern.scatter_rows(w_ptr, w_ind, w_val, pos, part, Z)
+            pair.times_upper(Z, X)  # row f: (Xᵀ w_f)ᵀ
+            q[lo:lo + part.size] = np.einsum("ij,ij->i", Z, Z)
+        return q
 
     def _max_prior_diag(self, sigma: np.ndarray) -> float:
         """An estimate of max_i K_ii without forming K: max_i Σ_k (a_ik σ_k)².

@@ -17,6 +17,9 @@ cells) and every EM iteration is a numeric pass over it.
     the pairs of rays that meet in row k (the "selected inverse" that the
     diagonal of Σ needs when S is sparse), from one triangle of C⁻¹ (put in ray
     order by ``permuted_lower`` after a pivoted factorisation).
+``quadratic_scale``, ``scatter_rows``, ``upper_row_sumsq``
+    The rounding scale of each q_k read from the explicit C⁻¹, and the pieces that
+    recompute q_k = ‖Xᵀw_k‖² (X = U⁻¹, C⁻¹ = XXᵀ) for the rows where it is too large.
 ``dense_gram_lower``
     The lower triangle of K = U Wᵀ for a sparse U (m × n) and a dense W (m × n)
     (the FFT / dense path); avoids a copy of W into the layout scipy wants.
@@ -186,6 +189,62 @@ def selected_quadratic(w_ptr, w_ind, w_val, pos, cinv, cvec, nblk, q,
                     inner += row[idx[s]] * val[s]
                 acc += vt * (2.0 * inner + vt * row[pt])
             q[k] = acc
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def quadratic_scale(w_ptr, w_ind, w_val, pos, d, e, f):  # pragma: no cover - numba
+    """e[k] = (Σ_j |w_kj| d_j)² and f[k] = Σ_j (w_kj d_j)² over the rays j of row k of W
+    that are in C (pos ≥ 0).
+
+    With d_j = √(C⁻¹)_jj, e_k bounds |w_k|ᵀ|C⁻¹||w_k| (|(C⁻¹)_ij| ≤ d_i d_j) and f_k is
+    the root-sum-square of the same terms: the worst-case and the typical scale of the
+    rounding error of w_kᵀ C⁻¹ w_k read from an explicit C⁻¹.
+    """
+    n = w_ptr.size - 1
+    for k in numba.prange(n):
+        acc = 0.0
+        sq = 0.0
+        for t in range(w_ptr[k], w_ptr[k + 1]):
+            p = pos[w_ind[t]]
+            if p >= 0:
+                v = abs(w_val[t]) * d[p]
+                acc += v
+                sq += v * v
+        e[k] = acc * acc
+        f[k] = sq
+
+
+@numba.njit(cache=True, nogil=True)
+def scatter_rows(w_ptr, w_ind, w_val, pos, rows, out):  # pragma: no cover - numba
+    """out[f, pos[j]] = W[rows[f], j] for the rays j in C; ``out`` is zeroed first."""
+    out[:] = 0.0
+    for f in range(rows.size):
+        k = rows[f]
+        for t in range(w_ptr[k], w_ptr[k + 1]):
+            p = pos[w_ind[t]]
+            if p >= 0:
+                out[f, p] = w_val[t]
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def upper_row_sumsq(Xt, nblk):  # pragma: no cover - numba
+    """Σ_j X[i, j]² for every row i of an upper-triangular X, given Xt = Xᵀ (lower).
+
+    Rows of Xt (columns of X) are dealt to the blocks in turn, so that the blocks get
+    equal work; each block sums into its own row of a work array.
+    """
+    r = Xt.shape[0]
+    part = np.zeros((nblk, r))
+    for blk in numba.prange(nblk):
+        acc = part[blk]
+        for j in range(blk, r, nblk):
+            row = Xt[j]
+            for i in range(j + 1):
+                acc[i] += row[i] * row[i]
+    out = np.zeros(r)
+    for blk in range(nblk):
+        out += part[blk]
+    return out
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)

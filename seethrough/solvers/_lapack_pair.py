@@ -111,7 +111,13 @@ def _copy_columns(src, dst):  # pragma: no cover - numba
 
 @numba.njit(cache=True, nogil=True)
 def _ld(a):  # pragma: no cover - numba
-    """The leading dimension of a Fortran-ordered block, as LAPACK wants it."""
+    """The leading dimension of a Fortran-ordered block, as LAPACK wants it.
+
+    A block of one column may carry any column stride (numpy calls a k × 1 array
+    Fortran-ordered whatever its strides); its own row count is then a valid one.
+    """
+    if a.shape[1] <= 1:
+        return _int(max(1, a.shape[0]))
     return _int(max(1, a.strides[1] // 8))
 
 

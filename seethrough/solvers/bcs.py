@@ -482,6 +482,7 @@ def bcs(
         "sigma0_next": s0, "sigma_next": _embed(sigma, g, unknown),
         "correlation": repr(engine.S), "correlation_bound": engine.S.bound,
         "n_pruned": n_pruned, "n_gamma_kept": n_gamma_kept,
+        "n_exact_quadratic": engine.exact_rows,
         "pivot_floor": PIVOT_FLOOR, "prune": PRUNE, "unknown": unknown,
     }
     history = pd.DataFrame(rows, columns=["iteration", "log_evidence", "sigma0",
