@@ -750,3 +750,37 @@ def test_x_of_a_run_whose_sigma_ran_away_is_the_posterior_at_the_returned_sigma(
     formulations = pytest.importorskip("formulations")
     ref = formulations.bcs_map(A, y, g, zeta=0.02, sigma=sol.sigma, sigma0=sol.sigma0)
     np.testing.assert_allclose(sol.x, ref.x, rtol=0, atol=1e-8 * np.abs(ref.x).max())
+
+
+def test_rounding_scales_and_rows_of_the_recomputed_quadratic_forms(monkeypatch):
+    """The kernels behind the sparse path's recomputed rows, against numpy: the row norms
+    of an upper-triangular X, e_k = (Σ|w_kj| d_j)², f_k = Σ(w_kj d_j)², and ‖Xᵀw_k‖²
+    for chosen rows (rays outside C skipped)."""
+    from seethrough.solvers import _bcs_engine as engine
+    from seethrough.solvers import _bcs_kernels as kern
+
+    rng = np.random.default_rng(3)
+    r, m, n = 37, 45, 60
+    X = np.asfortranarray(np.triu(rng.standard_normal((r, r))))
+    np.testing.assert_allclose(kern.upper_row_sumsq(X.T, 5), np.sum(X**2, axis=1),
+                               rtol=1e-13)
+    W = sp.random_array((n, m), density=0.15, random_state=rng, format="csr")
+    W.sort_indices()
+    w_ptr, w_ind, w_val = kern.as_csr_parts(W)
+    pos = np.full(m, -1, dtype=np.int64)
+    kept = rng.permutation(m)[:r]
+    pos[kept] = np.arange(r)
+    Wd = np.zeros((n, r))  # W's columns in C, in X's order
+    Wd[:, pos[kept]] = W.toarray()[:, kept]
+    d = rng.uniform(0.5, 2.0, r)
+    e, f = np.empty(n), np.empty(n)
+    kern.quadratic_scale(w_ptr, w_ind, w_val, pos, d, e, f)
+    np.testing.assert_allclose(e, (np.abs(Wd) @ d) ** 2, rtol=1e-13)
+    np.testing.assert_allclose(f, (Wd**2) @ d**2, rtol=1e-13)
+    rows = np.array([0, 7, 59, 12])
+    expected = np.sum((Wd[rows] @ X) ** 2, axis=1)
+    q = engine.PosteriorEngine._sums_of_squares(X, w_ptr, w_ind, w_val, pos, rows)
+    np.testing.assert_allclose(q, expected, rtol=1e-12)
+    monkeypatch.setattr(engine, "_EXACT_BLOCK", 3)  # two blocks, the last one partial
+    q = engine.PosteriorEngine._sums_of_squares(X, w_ptr, w_ind, w_val, pos, rows)
+    np.testing.assert_allclose(q, expected, rtol=1e-12)
