@@ -33,11 +33,10 @@ rays than cells has a C = σ₀²I + ΦRΦᵀ of rank at most the number of cell
 the variance σ_k²(1 − q_k) of the cells the rays pin down keeps the rounding of
 q_k ≈ 1 amplified by C's conditioning (measured: errors of 3e-13-1e-9 of σ_k²,
 against variances of 1e-8 σ_k² and less); the cell form with fewer rays than
-cells works with a p × p factor of S where an m × m system would do.  The same
-holds for the truncated S forced where auto would not truncate it (ζ of 0.7 cells
-and more): its selected inverse reads C⁻¹ = XXᵀ formed explicitly, which with
-σ₀ = 0 and a smooth S lost up to 5e-6 of max Σ_kk (the dense and FFT paths,
-through L⁻¹W, 1e-10).  Such rows are reported, not failed.
+cells works with a p × p factor of S where an m × m system would do.  Such rows are
+reported, not failed.  (The truncated S reads C⁻¹ = XXᵀ formed explicitly at the
+pairs of rays of each row of W; the rows where that cancels are recomputed as sums of
+squares, see ``seethrough.solvers._bcs_engine.QUADRATIC_TOL``.)
 
 One row per trial and task: the relative errors ``mean_error`` and
 ``var_error`` of the posterior (max |difference| / max |textbook|; for the
@@ -46,9 +45,16 @@ variance not below 1e-8 of the largest σ_k², see ``random_bcs_trial``),
 next σ), ``failed`` (an error above 1e-6 where the problem is posed, or an
 exception), the warnings the solver gave, and the time.
 
+``bcs_larger_problems``
+    The same draws (``form="auto"``, the posterior only: ``loop_error`` is
+    NaN) on 32² to 40² maps with ζ of 0.2 cells (two draws in three) or 0.7,
+    for the FFT and the truncated S: sizes where C has about a thousand rays
+    and an explicit C⁻¹ cancels most.
+
 Run::
 
     seethrough experiment bcs_random_problems --trials 100 --jobs 2 --report
+    seethrough experiment bcs_larger_problems --trials 50 --jobs 2 --report
 """
 
 from __future__ import annotations
@@ -64,9 +70,15 @@ import numpy as np
 from experiments.random_problems import _rays, _truth, _zero_mask
 from experiments.registry import Experiment, register
 
-__all__ = ["random_bcs_problem", "random_bcs_trial", "textbook_posterior"]
+__all__ = ["larger_bcs_trial", "random_bcs_problem", "random_bcs_trial",
+           "textbook_posterior"]
 
 _SHAPES = ((4, 4), (4, 5), (5, 5), (6, 6), (6, 8), (8, 8))
+_LARGER_SHAPES = ((32, 32), (40, 40), (32, 48))
+"""Maps of ``bcs_larger_problems``: 1,024 to 1,600 cells, where the textbook's dense
+n × n eigen-decomposition and SVD take a few seconds."""
+_LARGER_ZETAS = (0.2, 0.2, 0.7)
+"""ζ of ``bcs_larger_problems`` (cells): mostly where ``auto`` truncates S."""
 _RAYS = ("random", "coordinated", "repeated", "rescaled", "empty", "dense", "few", "many")
 _ZEROS = ("none", "random", "all_but_one", "row")
 _ZETAS = (0.2, 0.7, 2.0, 13.0)  # in cells (the grid's resolution is 1)
@@ -76,11 +88,12 @@ _GAP = (1e-10, 1e-5)  # singular values of B in this band (relative) make σ₀ 
 _LOOP_ITERATIONS = 3
 
 
-def random_bcs_problem(seed: int) -> dict[str, Any]:
+def random_bcs_problem(seed: int, *, shapes: tuple[tuple[int, int], ...] = _SHAPES,
+                       zetas: tuple[float, ...] = _ZETAS) -> dict[str, Any]:
     """The trial's problem: A (dense), y, shape, zeta, sigma (ny, nx), sigma0, zero and
-    the kinds drawn."""
+    the kinds drawn (the map's shape from ``shapes``, ζ in cells from ``zetas``)."""
     rng = np.random.default_rng(seed)
-    shape = _SHAPES[int(rng.integers(len(_SHAPES)))]
+    shape = shapes[int(rng.integers(len(shapes)))]
     rays = _RAYS[int(rng.integers(len(_RAYS)))]
     zeros = _ZEROS[int(rng.choice(4, p=[0.4, 0.3, 0.15, 0.15]))]
     zero = _zero_mask(shape, zeros, rng)
@@ -88,7 +101,7 @@ def random_bcs_problem(seed: int) -> dict[str, Any]:
     x = _truth(shape, rng)
     if zero is not None:
         x[zero] = 0.0
-    zeta = float(_ZETAS[int(rng.integers(len(_ZETAS)))])
+    zeta = float(zetas[int(rng.integers(len(zetas)))])
     spread = bool(rng.random() < 0.5)
     sigma = (10.0 ** rng.uniform(-3, 1, size=shape) if spread
              else np.full(shape, float(10.0 ** rng.uniform(-1, 1))))
@@ -208,11 +221,14 @@ def _relative(a: np.ndarray, b: np.ndarray, *, floor: float = 0.0) -> float:
     return diff / scale if scale > 0 else diff
 
 
-def random_bcs_trial(seed: int, *, form: str, correlation_method: str) -> dict[str, Any]:
-    """One random problem: the fast posterior and loops against the textbook."""
+def random_bcs_trial(seed: int, *, form: str, correlation_method: str,
+                     shapes: tuple[tuple[int, int], ...] = _SHAPES,
+                     zetas: tuple[float, ...] = _ZETAS, loops: bool = True) -> dict[str, Any]:
+    """One random problem: the fast posterior and (``loops``) the loops against the
+    textbook."""
     from seethrough.solvers.bcs import bcs, posterior
 
-    p = random_bcs_problem(seed)
+    p = random_bcs_problem(seed, shapes=shapes, zetas=zetas)
     A, y, shape, zeta, zero = p["A"], p["y"], p["shape"], p["zeta"], p["zero"]
     unknown = (np.arange(A.shape[1]) if zero is None else np.flatnonzero(~zero.ravel()))
     S = _correlation(shape, zeta, unknown)
@@ -238,7 +254,7 @@ def random_bcs_trial(seed: int, *, form: str, correlation_method: str) -> dict[s
             row["var_error"] = _relative(var.ravel()[unknown], ref["var"],
                                          floor=1e-8 * float(np.max(sig_u, initial=0.0)) ** 2)
             errors = []
-            if p["sigma0"] > 0:
+            if loops and p["sigma0"] > 0:
                 for update in ("em", "fast"):
                     sol = bcs(A, y, shape, sigma0=p["sigma0"], sigma_cell=p["sigma"],
                               update=update, tol=1e-300, max_iter=_LOOP_ITERATIONS, **opts)
@@ -279,5 +295,26 @@ BCS_RANDOM_PROBLEMS = register(Experiment(
     description="Fast BCS posterior and EM steps vs a dense textbook on random small problems "
                 "with corner cases (every algebraic form and S method).",
     group_by=("form", "correlation_method"),
+    metrics=("failed", "mean_error", "var_error", "loop_error", "seconds"),
+))
+
+
+def larger_bcs_trial(seed: int, *, correlation_method: str) -> dict[str, Any]:
+    """A trial of ``random_bcs_trial`` (``form="auto"``, the posterior only) on a 32² to
+    40² map, ζ of 0.2 (two draws in three) or 0.7 cells."""
+    return random_bcs_trial(seed, form="auto", correlation_method=correlation_method,
+                            shapes=_LARGER_SHAPES, zetas=_LARGER_ZETAS, loops=False)
+
+
+BCS_LARGER_PROBLEMS = register(Experiment(
+    name="bcs_larger_problems",
+    trial=larger_bcs_trial,
+    grid={"correlation_method": ["fft", "sparse"]},
+    trials=50,
+    quick_trials=1,
+    description="Fast BCS posterior vs the dense textbook on random 32² to 40² problems "
+                "with ζ of 0.2-0.7 cells (FFT and truncated S, at sizes where C has about a "
+                "thousand rays).",
+    group_by=("correlation_method",),
     metrics=("failed", "mean_error", "var_error", "loop_error", "seconds"),
 ))

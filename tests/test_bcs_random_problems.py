@@ -149,3 +149,21 @@ def test_truncated_s_is_exact_where_an_explicit_inverse_cancels(seed, monkeypatc
     monkeypatch.setattr(engine, "QUADRATIC_TOL", math.inf)
     unfixed = random_bcs_trial(seed, form="auto", correlation_method="sparse")
     assert unfixed["var_error"] > 1e-6
+
+
+@pytest.mark.slow
+def test_truncated_s_on_a_larger_map_matches_the_textbook(monkeypatch) -> None:
+    """Trial 168 of ``bcs_larger_problems`` (40², 1,180 rays, ζ = 0.2 cells, σ_k over four
+    decades, σ₀ = 0), one of the three of 200 where the truncated S read from the
+    explicit C⁻¹ missed diag Σ (by 1.9e-5 of its largest value)."""
+    import seethrough.solvers._bcs_engine as engine
+    from experiments.bcs_random_problems import larger_bcs_trial
+
+    seed = 3779372339
+    row = larger_bcs_trial(seed, correlation_method="sparse")
+    assert row["shape"] == "40x40" and row["m"] == 1180 and row["zeta"] == 0.2
+    assert row["in_regime"] and row["posed"] and row["sigma0"] == 0.0
+    assert row["var_error"] <= 1e-8 and row["mean_error"] <= 1e-8
+    monkeypatch.setattr(engine, "QUADRATIC_TOL", math.inf)
+    unfixed = larger_bcs_trial(seed, correlation_method="sparse")
+    assert unfixed["var_error"] > 1e-6
