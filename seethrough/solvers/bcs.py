@@ -391,7 +391,9 @@ def bcs(
         n_active, rank, form``; the log-evidence log N(y; 0, σ₀²I + ΦRΦᵀ) is
         over the kept rays).  ``info`` has the next hyper-parameters
         (``sigma0_next``, ``sigma_next``), the S representation and the
-        guard counts.
+        guard counts (``n_exact_quadratic``: rows of diag Σ that the truncated S's
+        selected inverse would miss and that were recomputed as sums of squares,
+        over all iterations).
 
     Examples
     --------
