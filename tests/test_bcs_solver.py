@@ -784,3 +784,47 @@ def test_rounding_scales_and_rows_of_the_recomputed_quadratic_forms(monkeypatch)
     monkeypatch.setattr(engine, "_EXACT_BLOCK", 3)  # two blocks, the last one partial
     q = engine.PosteriorEngine._sums_of_squares(X, w_ptr, w_ind, w_val, pos, rows)
     np.testing.assert_allclose(q, expected, rtol=1e-12)
+
+
+@pytest.mark.parametrize("side", [1, 3, 4])
+def test_selected_quadratic_by_tiles_against_numpy(side):
+    """q_k = w_kᵀ C⁻¹ w_k and (W c)_k read by tiles of cells, against the dense products:
+    tiles that gather their union, tiles over ``max_union`` taken cell by cell, empty rows
+    and rays outside C; the same bits for any split of the tiles among the blocks."""
+    from seethrough.solvers import _bcs_kernels as kern
+
+    rng = np.random.default_rng(11)
+    ny, nx, m = 6, 10, 50
+    n = ny * nx
+    W = sp.random_array((n, m), density=0.2, random_state=rng, format="lil")
+    W[[4, 17, 33]] = 0.0  # empty rows (pruned cells)
+    W = sp.csr_array(W)
+    W.sort_indices()
+    w_ptr, w_ind, w_val = kern.as_csr_parts(W)
+    kept = np.sort(rng.permutation(m)[:41])  # rays in C, in increasing position order
+    r = kept.size
+    pos = np.full(m, -1, dtype=np.int64)
+    pos[kept] = np.arange(r)
+    B = rng.standard_normal((r, r))
+    cinv = B @ B.T + r * np.eye(r)
+    Wd = W.toarray()[:, kept]
+    expected_q = np.einsum("ij,jk,ik->i", Wd, cinv, Wd)
+    cvec = rng.standard_normal(m)
+    expected_wc = W @ cvec
+    tile_ptr, tile_cells = kern.cell_tiles(*np.divmod(np.arange(n), nx), side)
+    assert np.array_equal(np.sort(tile_cells), np.arange(n))
+    sizes = []  # rays in C that each tile's rows meet
+    for lo, hi in zip(tile_ptr[:-1], tile_ptr[1:], strict=True):
+        rays = np.concatenate([W.indices[W.indptr[k]:W.indptr[k + 1]] for k in tile_cells[lo:hi]])
+        sizes.append(np.count_nonzero(pos[np.unique(rays)] >= 0))
+    lower = np.tril(cinv) + np.triu(np.full((r, r), np.nan), 1)  # only the lower is read
+    results = []
+    for max_union in (r, int(np.median(sizes)), 1):
+        for nblk in (1, 7):
+            q, wc = np.full(n, np.nan), np.full(n, np.nan)
+            kern.selected_quadratic(tile_ptr, tile_cells, w_ptr, w_ind, w_val, pos, lower,
+                                    cvec, max_union, nblk, q, wc)
+            np.testing.assert_allclose(q, expected_q, rtol=1e-13, atol=0)
+            np.testing.assert_allclose(wc, expected_wc, rtol=1e-13, atol=1e-14)
+            results.append(q)
+        assert np.array_equal(results[-1], results[-2])

@@ -28,7 +28,8 @@ measurement space (m ≤ p, p = number of cells with σ_k > 0)
     substitution, Du Croz & Higham 1992, and runs at level-3 speed); with a
     truncated (sparse) S, W is sparse and diag Σ reads C_ss⁻¹ = L⁻ᵀL⁻¹ (XXᵀ
     of the same inverse) only at the pairs of rays that meet in each row of
-    W; the rows where that form's estimated rounding (which an ill-conditioned
+    W, gathered once per tile of ``_TILE_SIDE`` × ``_TILE_SIDE`` neighbouring
+    cells, which share most of their rays; the rows where that form's estimated rounding (which an ill-conditioned
     C makes large) exceeds ``QUADRATIC_TOL`` · max Σ_jj are recomputed as the
     sums of squares of the dense path (``_exact_quadratic``).  The Cholesky
     factor, the inverse and XXᵀ run as two-thread block algorithms
@@ -93,6 +94,18 @@ _EXACT_BLOCK = 256
 
 _PROBE_ROWS = 16
 """Rows whose Σ_kk is computed exactly to bound max_j Σ_jj from below."""
+
+_TILE_SIDE = 8
+"""Side (cells) of the tiles in which diag Σ reads C⁻¹ on the sparse path
+(``_bcs_kernels.selected_quadratic``).  Measured per call in the EM loop of
+``experiments.bench_bcs`` case (a) (random rays, ζ = 0.2 cells), medians of 45:
+at 128² (r = 2,399) 0.036-0.043 s for sides 6-16 against 0.094 s cell by cell; at 64²
+(r = 595, C⁻¹ in cache) 2.6-3.1 ms against 3.1 ms."""
+
+_TILE_MAX_UNION = 1024
+"""Largest union of rays a tile gathers (an 8 MB block per thread); a tile with more
+takes its cells one at a time (measured at 8 × 8 tiles: 255 rays on average at 128²,
+125 at 64²)."""
 
 _EPS = float(np.finfo(float).eps)
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -189,6 +202,8 @@ class PosteriorEngine:
         self._S_sparse = S.tosparse() if S.method == "sparse" else None
         self._S_parts = (kern.as_csr_parts(self._S_sparse) if self._S_sparse is not None
                          else None)
+        self._tiles = (kern.cell_tiles(*np.divmod(S.cells, S.grid.nx), _TILE_SIDE)
+                       if self._S_sparse is not None else None)
         self._A_parts = kern.as_csr_parts(self.A)
         self._At_parts = kern.as_csr_parts(self.At)
         self._pattern: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -484,8 +499,8 @@ class PosteriorEngine:
             pos[core[s[order]]] = np.arange(r)
             q = np.empty(self.n)
             wc = np.empty(self.n)
-            kern.selected_quadratic(w_ptr, w_ind, w_val, pos, cinv_lower, cray, kern.n_blocks(),
-                                    q, wc)
+            kern.selected_quadratic(*self._tiles, w_ptr, w_ind, w_val, pos, cinv_lower, cray,
+                                    _TILE_MAX_UNION, kern.n_blocks(), q, wc)
             if fixed is not None:
                 q[fixed[0]] = fixed[1]
             mean = sigma * wc

@@ -12,11 +12,12 @@ cells) and every EM iteration is a numeric pass over it.
     The values of W = S D Aᵀ on that pattern for the current σ.
 ``gram_lower``
     The lower triangle of K = (A D) W over a subset of the rays (K is symmetric).
-``selected_quadratic``
+``selected_quadratic``, ``cell_tiles``
     q_k = w_kᵀ C⁻¹ w_k and (W c)_k for every row w_k of W, reading C⁻¹ only at
     the pairs of rays that meet in row k (the "selected inverse" that the
     diagonal of Σ needs when S is sparse), from one triangle of C⁻¹ (put in ray
-    order by ``permuted_lower`` after a pivoted factorisation).
+    order by ``permuted_lower`` after a pivoted factorisation), by tiles of
+    neighbouring cells (``cell_tiles``) that share their entries.
 ``quadratic_scale``, ``scatter_rows``, ``upper_row_sumsq``
     The rounding scale of each q_k read from the explicit C⁻¹, and the pieces that
     recompute q_k = ‖Xᵀw_k‖² (X = U⁻¹, C⁻¹ = XXᵀ) for the rows where it is too large.
@@ -150,45 +151,133 @@ def gram_lower(a_ptr, a_ind, a_val, sigma, w_ptr, w_ind, w_val, core, colpos,
                       colpos, out)
 
 
+@numba.njit(cache=True, nogil=True, fastmath=_REASSOC)
+def _direct_quadratic(k, w_ptr, w_ind, w_val, pos, cinv, idx, val):  # pragma: no cover
+    """w_kᵀ C⁻¹ w_k for one row k of W, gathering each pair's entry from ``cinv``."""
+    cnt = 0
+    for t in range(w_ptr[k], w_ptr[k + 1]):
+        p = pos[w_ind[t]]
+        if p >= 0:
+            idx[cnt] = p
+            val[cnt] = w_val[t]
+            cnt += 1
+    acc = 0.0
+    for t in range(cnt):
+        pt = idx[t]
+        vt = val[t]
+        row = cinv[pt]
+        inner = 0.0
+        for s in range(t):
+            inner += row[idx[s]] * val[s]
+        acc += vt * (2.0 * inner + vt * row[pt])
+    return acc
+
+
 @numba.njit(cache=True, nogil=True, parallel=True, fastmath=_REASSOC)
-def selected_quadratic(w_ptr, w_ind, w_val, pos, cinv, cvec, nblk, q,
-                       wc):  # pragma: no cover - numba
+def selected_quadratic(tile_ptr, tile_cells, w_ptr, w_ind, w_val, pos, cinv, cvec, max_union,
+                       nblk, q, wc):  # pragma: no cover - numba
     """q[k] = w_kᵀ C⁻¹ w_k and wc[k] = w_k · cvec for every row k of W (CSR).
+
+    The rows are taken by tiles of cells (``tile_cells[tile_ptr[i]:tile_ptr[i + 1]]``,
+    a partition of the rows): the entries of C⁻¹ at the pairs of the tile's rays (the
+    union of its rows' supports, u rays) are gathered once into a dense u × u lower
+    triangle G, and each row's form is then read from G.  Neighbouring cells share most
+    of their rays, so each entry is fetched from ``cinv`` once per tile instead of once
+    per cell: at 128² (r = 2,399 rays, 117 per row, 8 × 8 tiles of 255 rays) 510
+    gathers per cell instead of 6,940, with C⁻¹ (46 MB) out of cache.  A tile whose
+    union exceeds ``max_union`` rays takes its rows one at a time from ``cinv``.
 
     ``pos`` maps a ray to its row of ``cinv`` (−1: the ray is not in C, skipped) and
     must increase along each row of W; only the lower triangle of ``cinv`` is read
-    (the entry of a pair is cinv[later, earlier], a gather from one row).
+    (the entry of a pair is cinv[later, earlier], a gather from one row).  Each row's
+    sum runs in an order fixed by its tile, whatever the number of threads.
     """
-    n = w_ptr.size - 1
+    n_tiles = tile_ptr.size - 1
+    r = cinv.shape[0]
     longest = 0
-    for k in range(n):
+    for k in range(w_ptr.size - 1):
         longest = max(longest, w_ptr[k + 1] - w_ptr[k])
-    step = (n + nblk - 1) // nblk
+    cap = min(max_union, r)
+    step = (n_tiles + nblk - 1) // nblk
     for blk in numba.prange(nblk):
-        idx = np.empty(longest, dtype=np.uint32)
+        local = np.full(r, -1, dtype=np.int64)  # ray position -> index in the tile's union
+        uni = np.empty(r, dtype=np.int64)
+        wd = np.zeros(max(cap, 1))
+        nz = np.empty(longest, dtype=np.int64)
+        idx = np.empty(longest, dtype=np.int64)
         val = np.empty(longest)
-        for k in range(blk * step, min(n, (blk + 1) * step)):
-            cnt = 0
-            dot = 0.0
-            for t in range(w_ptr[k], w_ptr[k + 1]):
-                v = w_val[t]
-                dot += v * cvec[w_ind[t]]
-                p = pos[w_ind[t]]
-                if p >= 0:
-                    idx[cnt] = np.uint32(p)
-                    val[cnt] = v
-                    cnt += 1
-            wc[k] = dot
-            acc = 0.0
-            for t in range(cnt):
-                pt = idx[t]
-                vt = val[t]
-                row = cinv[pt]
-                inner = 0.0
-                for s in range(t):
-                    inner += row[idx[s]] * val[s]
-                acc += vt * (2.0 * inner + vt * row[pt])
-            q[k] = acc
+        buf = np.empty(cap * cap)
+        for tile in range(blk * step, min(n_tiles, (blk + 1) * step)):
+            lo, hi = tile_ptr[tile], tile_ptr[tile + 1]
+            u = 0
+            for c in range(lo, hi):
+                k = tile_cells[c]
+                dot = 0.0
+                for t in range(w_ptr[k], w_ptr[k + 1]):
+                    j = w_ind[t]
+                    dot += w_val[t] * cvec[j]
+                    p = pos[j]
+                    if p >= 0 and local[p] < 0:
+                        local[p] = 0
+                        uni[u] = p
+                        u += 1
+                wc[k] = dot
+            if u > cap:
+                for i in range(u):
+                    local[uni[i]] = -1
+                for c in range(lo, hi):
+                    k = tile_cells[c]
+                    q[k] = _direct_quadratic(k, w_ptr, w_ind, w_val, pos, cinv, idx, val)
+                continue
+            ray = np.sort(uni[:u])
+            G = buf[:u * u].reshape(u, u)
+            for a in range(u):
+                local[ray[a]] = a
+                row = cinv[ray[a]]
+                ga = G[a]
+                for b in range(a + 1):
+                    ga[b] = row[ray[b]]
+            for c in range(lo, hi):
+                k = tile_cells[c]
+                cnt = 0
+                for t in range(w_ptr[k], w_ptr[k + 1]):
+                    p = pos[w_ind[t]]
+                    if p >= 0:
+                        a = local[p]
+                        wd[a] = w_val[t]
+                        nz[cnt] = a
+                        cnt += 1
+                # Σ over the pairs b < a of the tile's rays: the row's zeros are exact, and a
+                # dense, contiguous inner loop costs less than gathering the row's pairs.
+                acc = 0.0
+                for i in range(cnt):
+                    a = nz[i]
+                    ga = G[a]
+                    inner = 0.0
+                    for b in range(a):
+                        inner += ga[b] * wd[b]
+                    acc += wd[a] * (2.0 * inner + wd[a] * ga[a])
+                q[k] = acc
+                for i in range(cnt):
+                    wd[nz[i]] = 0.0
+            for a in range(u):
+                local[ray[a]] = -1
+
+
+def cell_tiles(iy: np.ndarray, ix: np.ndarray, side: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(tile_ptr, tile_cells)``: the cells (grid positions iy, ix) grouped by
+    ``side`` × ``side`` tiles of the grid, tiles in row-major order, cells in their
+    given order within a tile."""
+    iy = np.asarray(iy, dtype=np.int64)
+    ix = np.asarray(ix, dtype=np.int64)
+    if iy.size == 0:
+        return np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    width = int(ix.max()) // side + 1
+    key = (iy // side) * width + ix // side
+    order = np.argsort(key, kind="stable")
+    starts = np.flatnonzero(np.diff(key[order])) + 1
+    ptr = np.concatenate([[0], starts, [key.size]]).astype(np.int64)
+    return ptr, order.astype(np.int64)
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
