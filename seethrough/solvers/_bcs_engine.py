@@ -29,9 +29,10 @@ measurement space (m ≤ p, p = number of cells with σ_k > 0)
     truncated (sparse) S, W is sparse and diag Σ reads C_ss⁻¹ = L⁻ᵀL⁻¹ (XXᵀ
     of the same inverse) only at the pairs of rays that meet in each row of
     W, gathered once per tile of ``_TILE_SIDE`` × ``_TILE_SIDE`` neighbouring
-    cells, which share most of their rays; the rows where that form's estimated rounding (which an ill-conditioned
-    C makes large) exceeds ``QUADRATIC_TOL`` · max Σ_jj are recomputed as the
-    sums of squares of the dense path (``_exact_quadratic``).  The Cholesky
+    cells, which share most of their rays; the rows where that form's
+    estimated rounding (which an ill-conditioned C makes large) exceeds
+    ``QUADRATIC_TOL`` · max Σ_jj are recomputed as the sums of squares of the
+    dense path (``_exact_quadratic``).  The Cholesky
     factor, the inverse and XXᵀ run as two-thread block algorithms
     (:mod:`seethrough.solvers._lapack_pair`).  W's sparsity pattern depends
     only on which σ_k are > 0: it is built once and each iteration recomputes

@@ -185,7 +185,8 @@ def selected_quadratic(tile_ptr, tile_cells, w_ptr, w_ind, w_val, pos, cinv, cve
     of their rays, so each entry is fetched from ``cinv`` once per tile instead of once
     per cell: at 128² (r = 2,399 rays, 117 per row, 8 × 8 tiles of 255 rays) 510
     gathers per cell instead of 6,940, with C⁻¹ (46 MB) out of cache.  A tile whose
-    union exceeds ``max_union`` rays takes its rows one at a time from ``cinv``.
+    union exceeds ``max_union`` rays takes its rows one at a time from ``cinv``
+    (each thread's G then stays below max_union² entries).
 
     ``pos`` maps a ray to its row of ``cinv`` (−1: the ray is not in C, skipped) and
     must increase along each row of W; only the lower triangle of ``cinv`` is read
@@ -206,7 +207,7 @@ def selected_quadratic(tile_ptr, tile_cells, w_ptr, w_ind, w_val, pos, cinv, cve
         nz = np.empty(longest, dtype=np.int64)
         idx = np.empty(longest, dtype=np.int64)
         val = np.empty(longest)
-        buf = np.empty(cap * cap)
+        buf = np.empty(0)  # grown to the largest tile's u² (at most max_union²)
         for tile in range(blk * step, min(n_tiles, (blk + 1) * step)):
             lo, hi = tile_ptr[tile], tile_ptr[tile + 1]
             u = 0
@@ -230,6 +231,8 @@ def selected_quadratic(tile_ptr, tile_cells, w_ptr, w_ind, w_val, pos, cinv, cve
                     q[k] = _direct_quadratic(k, w_ptr, w_ind, w_val, pos, cinv, idx, val)
                 continue
             ray = np.sort(uni[:u])
+            if buf.size < u * u:
+                buf = np.empty(u * u)
             G = buf[:u * u].reshape(u, u)
             for a in range(u):
                 local[ray[a]] = a
