@@ -104,7 +104,7 @@ at 128² (r = 2,399) 0.036-0.043 s for sides 6-16 against 0.094 s cell by cell; 
 (r = 595, C⁻¹ in cache) 2.6-3.1 ms against 3.1 ms."""
 
 _TILE_MAX_UNION = 1024
-"""Largest union of rays a tile gathers (an 8 MB block per thread); a tile with more
+"""Largest union of rays a tile gathers (G at most 8 MB per thread); a tile with more
 takes its cells one at a time (measured at 8 × 8 tiles: 255 rays on average at 128²,
 125 at 64²)."""
 
