@@ -828,3 +828,24 @@ def test_selected_quadratic_by_tiles_against_numpy(side):
             np.testing.assert_allclose(wc, expected_wc, rtol=1e-13, atol=1e-14)
             results.append(q)
         assert np.array_equal(results[-1], results[-2])
+
+
+@pytest.mark.parametrize("sigma0", [0.0, 0.2])
+def test_sparse_path_over_a_ragged_set_of_unknown_cells(sigma0):
+    """Truncated S over the cells outside an irregular ``zero`` mask (the tiles of the
+    selected quadratic forms then hold from 1 to 64 cells), against Eq. 11 written densely
+    over those cells; 0 on the fixed cells."""
+    g, A, y, rng = _large_sparse_instance(31, m=80)
+    iy, ix = np.divmod(np.arange(g.n), g.shape[1])
+    zero = ((iy - 17.5) ** 2 + (ix - 9.0) ** 2 < 60.0) | (rng.random(g.n) < 0.2)
+    unknown = np.flatnonzero(~zero)
+    sigma = np.exp(0.3 * rng.standard_normal(g.n))
+    mean, var = posterior(A, y, g, zeta=0.3, sigma0=sigma0, sigma=sigma.reshape(g.shape),
+                          zero=zero.reshape(g.shape), correlation_method="sparse",
+                          correlation_tol=1e-12)
+    m_u, Sigma_u = textbook_posterior(A[:, unknown], y, dense_S(g, 0.3, unknown),
+                                      sigma[unknown], sigma0)
+    mean_ref, var_ref = np.zeros(g.n), np.zeros(g.n)
+    mean_ref[unknown], var_ref[unknown] = m_u, np.diag(Sigma_u)
+    np.testing.assert_allclose(mean.ravel(), mean_ref, rtol=0, atol=1e-8 * np.abs(mean_ref).max())
+    np.testing.assert_allclose(var.ravel(), var_ref, rtol=0, atol=1e-8 * var_ref.max())
