@@ -278,3 +278,30 @@ def test_graph_projection_is_the_dense_euclidean_projection() -> None:
     v_ref = np.linalg.solve(np.eye(A.shape[1]) + Ad.T @ Ad, q + Ad.T @ r)
     np.testing.assert_allclose(v, v_ref, rtol=1e-9, atol=1e-11)
     np.testing.assert_allclose(t, Ad @ v, rtol=1e-9, atol=1e-11)
+
+
+@pytest.mark.parametrize("periodic", [False, True])
+def test_face_regions_match_scipy_connected_components(periodic):
+    """The polish's regions (union-find) against scipy's connected components of the same
+    graph (joined edges, zero cells tied to a ground node): the same labels, numbered in
+    the order of each component's smallest node."""
+    import scipy.sparse.csgraph as csg
+
+    from seethrough.solvers._tv_polish import _edge_ends, regions
+
+    rng = np.random.default_rng(5)
+    shape = (7, 9)
+    n = shape[0] * shape[1]
+    a, b, valid = _edge_ends(shape, periodic)
+    for density, zero_rate in ((0.0, 0.0), (0.3, 0.0), (0.6, 0.1), (0.9, 0.3), (1.0, 0.0)):
+        joined = rng.random(2 * n) < density
+        zero = rng.random(n) < zero_rate
+        sel = joined & valid
+        za = np.flatnonzero(zero)
+        rows = np.concatenate([a[sel], za])
+        cols = np.concatenate([b[sel], np.full(za.size, n)])
+        adj = sp.csr_array((np.ones(rows.size), (rows, cols)), shape=(n + 1, n + 1))
+        _, expected = csg.connected_components(adj, directed=False)
+        label, ground = regions(shape, periodic, zero, joined)
+        np.testing.assert_array_equal(label, expected[:n])
+        assert ground == expected[n]

@@ -24,13 +24,14 @@ better than ADMM's point, and the attempt stops there (a few ms).
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
+import numba
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
-import scipy.sparse.csgraph as csg
 
 from seethrough.solvers._tv_certificate import Repairer
 from seethrough.solvers._tv_dual import dual_field
@@ -72,9 +73,12 @@ _ISO_MAX_REGIONS = 0.25
 _FACE_MAX_ENTRIES = 2.5e8
 
 
+@functools.lru_cache(maxsize=8)
 def _edge_ends(shape: tuple[int, int], periodic: bool) -> tuple[np.ndarray, np.ndarray,
                                                                  np.ndarray]:
-    """For every edge (flat index into (2, ny, nx)): its two cells and whether it exists."""
+    """For every edge (flat index into (2, ny, nx)): its two cells and whether it exists.
+
+    Cached per grid (read-only arrays): a face is polished several times per solve."""
     ny, nx = shape
     n = ny * nx
     k = np.arange(n)
@@ -88,7 +92,50 @@ def _edge_ends(shape: tuple[int, int], periodic: bool) -> tuple[np.ndarray, np.n
     a = np.concatenate([a_h, a_v])
     b = np.concatenate([b_h, b_v])
     valid = np.concatenate([valid_h, valid_v]) & (a != b)
+    for arr in (a, b, valid):
+        arr.flags.writeable = False
     return a, b, valid
+
+
+@numba.njit(cache=True, nogil=True)
+def _root(parent, x):  # pragma: no cover - numba
+    """The root of x's tree, halving the path on the way."""
+    while parent[x] != x:
+        parent[x] = parent[parent[x]]
+        x = parent[x]
+    return x
+
+
+@numba.njit(cache=True, nogil=True)
+def _component_labels(a, b, sel, zero_flat):  # pragma: no cover - numba
+    """Components of the graph on n + 1 nodes (cells and a ground node n) with the edges
+    (a[e], b[e]) where ``sel[e]`` and (k, n) for the zero cells k, by union-find.
+
+    Components are numbered in the order of their smallest node, as
+    ``scipy.sparse.csgraph.connected_components`` numbers them.
+    """
+    n = zero_flat.size
+    parent = np.arange(n + 1)
+    for e in range(a.size):
+        if sel[e]:
+            ra, rb = _root(parent, a[e]), _root(parent, b[e])
+            if ra != rb:
+                parent[max(ra, rb)] = min(ra, rb)
+    for k in range(n):
+        if zero_flat[k]:
+            rk, rg = _root(parent, k), _root(parent, n)
+            if rk != rg:
+                parent[max(rk, rg)] = min(rk, rg)
+    label = np.empty(n + 1, dtype=np.int64)
+    of_root = np.full(n + 1, -1, dtype=np.int64)
+    count = 0
+    for k in range(n + 1):
+        r = _root(parent, k)
+        if of_root[r] < 0:
+            of_root[r] = count
+            count += 1
+        label[k] = of_root[r]
+    return label
 
 
 def regions(shape: tuple[int, int], periodic: bool, zero_flat: np.ndarray,
@@ -96,17 +143,16 @@ def regions(shape: tuple[int, int], periodic: bool, zero_flat: np.ndarray,
     """Label the cells by the components of the graph of ``joined`` edges.
 
     Zero cells are tied to one ground node.  Returns ``(label, ground)``:
-    ``label`` (n,) and the ground's label.
+    ``label`` (n,) and the ground's label.  Union-find: 0.026 ms at 64² against
+    0.19-0.32 ms for scipy's ``connected_components`` on a sparse graph of the same
+    edges, which numbers the components the same way (a test): about 1 ms less per
+    64² coordinated anisotropic solve (medians of 40, interleaved: 27.0 → 25.9 ms,
+    and 22.6 → 21.8 ms with the edge ends cached for both).
     """
-    n = shape[0] * shape[1]
     a, b, valid = _edge_ends(shape, periodic)
-    sel = joined & valid
-    za = np.flatnonzero(zero_flat)
-    rows = np.concatenate([a[sel], za])
-    cols = np.concatenate([b[sel], np.full(za.size, n)])
-    adj = sp.csr_array((np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(n + 1, n + 1))
-    _, label = csg.connected_components(adj, directed=False)
-    return label[:n], int(label[n])
+    label = _component_labels(a, b, np.asarray(joined, dtype=bool).ravel() & valid,
+                              np.asarray(zero_flat, dtype=bool).ravel())
+    return label[:-1], int(label[-1])
 
 
 def _indicator(lab_u: np.ndarray, free: np.ndarray) -> tuple[sp.csc_array, np.ndarray]:
