@@ -61,7 +61,7 @@ PENALTY_WAITS = ((144, 500), (256, 1000), (MAX_CELLS, 2000))
 variables: 32² at 15 % random rays 0.73-0.87 s, about 1,500 ADMM iterations, against
 1.7-1.9 s for the ball), so that 577-1,024 cells wait 2,000 iterations, not ``max_iter``.
 Measured on the penalty problems of 768-1,024 cells among 300 seeds of
-``tv_random_problems`` drawn on 20²-32² maps: see the README."""
+``tv_random_problems`` drawn on 20²-32² maps: see ``docs/solvers.md``."""
 
 
 def wait(cells: int, constraint: str = "equality") -> int | None:

@@ -68,6 +68,18 @@ _FISTA_ISO_MORE = 200
 # piecewise-constant optimum that the rays pin down has far fewer regions (9-50 for the
 # benchmark maps against 614-9,830 rays), and the face's least-squares solve costs K³.
 _ISO_MAX_REGIONS = 0.25
+# Faces with more regions than this fraction of the rays are not tried when their
+# least-squares solve (about m K² multiply-adds for BᵀB) exceeds _SMALL_FACE_WORK.
+# Measured on the benchmark's instances (32²-128², random and coordinated rays, equality
+# / ball / penalty, both norms): every face that certified had at most 0.40 m regions
+# (most 0.01-0.08 m); the faces above 0.25 m, none of which certified, cost 4-128 ms
+# of a 64² solve (8-23 %) and 0.2-2.2 s of a 128² ball or penalty.  A random-ray vertex
+# has K = rank(A) regions, but ADMM's zero set does not reach it exactly (see
+# ``_tv_metric_split``).  Small faces stay: at 32² their uncertified points still
+# helped a coordinated penalty certify (1,820 iterations, against 2,000 and the cone
+# stage without them).
+_MAX_REGIONS = 0.5
+_SMALL_FACE_WORK = 1e7
 # The face's dense system A P has m × K entries: at most 2 GB of them (binds only above
 # 256², where m ≤ 9,830 rays give at most 0.8 GB; at 512², K ≤ 6,357 regions).
 _FACE_MAX_ENTRIES = 2.5e8
@@ -228,6 +240,8 @@ def _polish_face(s: Any, *, joined: np.ndarray, w: np.ndarray, z: np.ndarray,
         if K == 0 or K > A.shape[0]:
             return None  # more regions than rays: not a vertex, the face is not settled yet
         if K * A.shape[0] > _FACE_MAX_ENTRIES:
+            return None
+        if K > _MAX_REGIONS * A.shape[0] and K * K * A.shape[0] > _SMALL_FACE_WORK:
             return None
         if s.isotropic and K > _ISO_MAX_REGIONS * A.shape[0]:
             return None
