@@ -59,7 +59,11 @@ _MAX_WORK_PENALTY = 2e9
 """... and for the penalty, which the first stage does not certify within 3,000 iterations
 at 128² (16-18 s); this stage did in 580-640 (7.6-8.1 s, of which 1.9-2.0 s setup)."""
 _PIVOT_RTOL = 1e-12  # smallest squared pivot of M's factor, relative to the largest
-_CHUNK = 256  # rays whose L⁺ aᵢ are held at once while M is formed
+_CHUNK = 32
+"""Rays whose L⁺ aᵢ are held at once while M is formed (their transforms stay in cache:
+measured, forming M took 32-33 ms against 70-77 ms with 256 at 64², 835-878 ms against
+1,135-1,183 ms at 128², 2.5-2.7 ms against 4.4-4.6 ms at 32²; the same bits, each row's
+sum being the same whatever the chunk)."""
 _RELAX = 1.9  # measured at 64² random: 1,100-1,320 iterations against 1,210-1,550 at 1.6
 _CHECK_EVERY = 10
 _PROJECTIONS = 10
